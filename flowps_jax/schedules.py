@@ -1,0 +1,55 @@
+"""Entropy-weight and M-projection-weight schedules of Algorithm 1 (thesis §4.5, §6).
+
+The entropy weight α(t) falls linearly from ``alpha_start`` to ``alpha_end`` over the
+first ``decay_epochs`` epochs and then stays at ``alpha_end``:
+
+    α(t) = α_start + (α_end − α_start) · min(t / E_dec, 1),
+
+and the M-projection weight is switched on once α has stopped falling:
+
+    β(t) = 0  if t < E_dec,   β  otherwise.
+
+All arguments may be traced (``jax.vmap`` over a grid of schedules works); ``t`` is
+the epoch index, counted from 0. ``E_dec = 0`` means no decay: α(t) = α_end and
+β(t) = β from the first epoch.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+__all__ = ["alpha_schedule", "beta_schedule"]
+
+
+def alpha_schedule(
+    epoch: ArrayLike, alpha_start: ArrayLike, alpha_end: ArrayLike, decay_epochs: ArrayLike
+) -> jnp.ndarray:
+    """Entropy weight α(t): linear from α_start to α_end over E_dec epochs, then constant.
+
+    Args:
+      epoch: epoch index t >= 0 (scalar, int or float, may be traced).
+      alpha_start, alpha_end: the end points of the ramp.
+      decay_epochs: E_dec >= 0; E_dec = 0 gives α_end at once.
+
+    Returns:
+      float32 scalar α(t).
+    """
+    t = jnp.asarray(epoch, jnp.float32)
+    e_dec = jnp.asarray(decay_epochs, jnp.float32)
+    a0 = jnp.asarray(alpha_start, jnp.float32)
+    a1 = jnp.asarray(alpha_end, jnp.float32)
+    safe = jnp.where(e_dec > 0, e_dec, 1.0)
+    frac = jnp.where(e_dec > 0, jnp.clip(t / safe, 0.0, 1.0), 1.0)
+    return a0 + (a1 - a0) * frac
+
+
+def beta_schedule(epoch: ArrayLike, beta: ArrayLike, decay_epochs: ArrayLike) -> jnp.ndarray:
+    """M-projection weight β(t): 0 while α is still falling (t < E_dec), β afterwards.
+
+    Returns:
+      float32 scalar β(t).
+    """
+    t = jnp.asarray(epoch, jnp.float32)
+    e_dec = jnp.asarray(decay_epochs, jnp.float32)
+    return jnp.where(t < e_dec, 0.0, jnp.asarray(beta, jnp.float32))
