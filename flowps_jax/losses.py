@@ -1,0 +1,132 @@
+"""The policy objective of Algorithm 1: I-projection plus weighted M-projection.
+
+METHOD.md §3 step 5 (thesis §4.2, §4.3, §4.4, Appendix A):
+
+    L(θ) = mean_n[ α · log p(x_n; θ) − f(x_n) ]                       (I-projection)
+           + β · Σ_j w_j · (−log p(b_j; θ))                            (M-projection)
+
+with x_n = T_θ(u_n), u_n ~ N(0, I) (reparameterised, so ∇_θ flows through x_n into
+f and log p), f the fitted surrogate of the reward, b_j the valid buffer entries and
+the self-normalised importance weights
+
+    w_j = exp(r(b_j) − log p(b_j)) / Σ_{k valid} exp(r(b_k) − log p(b_k)),
+
+held constant (gradient stopped). With α = 1 and f = r the first term is
+KL(p ‖ q̃ / Z) − log Z; its minimiser for general α is p ∝ q̃^(1/α).
+
+Following optax, the ``*_terms`` functions return per-example values and the caller
+reduces; ``policy_loss`` composes them for one flow and is what training
+differentiates.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+__all__ = [
+    "importance_weights",
+    "i_projection_terms",
+    "m_projection_terms",
+    "LossParts",
+    "policy_loss",
+]
+
+
+def importance_weights(r: ArrayLike, log_p: ArrayLike, valid: ArrayLike) -> jnp.ndarray:
+    """Self-normalised importance weights w = softmax(r − log p) over the valid entries.
+
+    Args:
+      r: (M,) rewards r(b_j) = log q̃(b_j) of the buffer entries.
+      log_p: (M,) policy log-densities log p(b_j; θ).
+      valid: (M,) bool; invalid entries get weight 0.
+
+    Returns:
+      (M,) weights, summing to 1 over the valid entries (all zeros when none is
+      valid), with the gradient stopped.
+    """
+    r = jnp.asarray(r, jnp.float32)
+    log_p = jnp.asarray(log_p, jnp.float32)
+    valid = jnp.asarray(valid, bool)
+    logits = jnp.where(valid, r - log_p, -jnp.inf)
+    top = jnp.max(logits)
+    top = jnp.where(jnp.isfinite(top), top, 0.0)
+    unnorm = jnp.where(valid, jnp.exp(logits - top), 0.0)
+    total = jnp.sum(unnorm)
+    w = unnorm / jnp.where(total > 0, total, 1.0)
+    return jax.lax.stop_gradient(w)
+
+
+def i_projection_terms(log_p: ArrayLike, f: ArrayLike, alpha: ArrayLike) -> jnp.ndarray:
+    """Per-sample I-projection terms α · log p(x_n) − f(x_n); (N,) -> (N,)."""
+    return jnp.asarray(alpha, jnp.float32) * log_p - f
+
+
+def m_projection_terms(log_p: ArrayLike, weights: ArrayLike, valid: ArrayLike) -> jnp.ndarray:
+    """Per-entry M-projection terms w_j · (−log p(b_j)); 0 for invalid entries; (M,)."""
+    return jnp.where(valid, -weights * log_p, 0.0)
+
+
+class LossParts(NamedTuple):
+    """Scalar parts of the loss (for metrics): loss = i_projection + beta · m_projection.
+
+    entropy is −mean_n log p(x_n), the Monte-Carlo estimate of the policy's entropy;
+    surrogate_mean is mean_n f(x_n) over the loss batch.
+    """
+
+    loss: jnp.ndarray
+    i_projection: jnp.ndarray
+    m_projection: jnp.ndarray
+    entropy: jnp.ndarray
+    surrogate_mean: jnp.ndarray
+
+
+def policy_loss(
+    flow_params: Any,
+    key: jax.Array,
+    *,
+    flow: Any,
+    reward_fn: Callable[[jnp.ndarray], jnp.ndarray],
+    num_samples: int,
+    alpha: ArrayLike,
+    beta: ArrayLike,
+    buffer_x: ArrayLike,
+    buffer_r: ArrayLike,
+    buffer_valid: ArrayLike,
+) -> tuple[jnp.ndarray, LossParts]:
+    """L(θ) of METHOD.md §3 step 5 for one flow; differentiate w.r.t. ``flow_params``.
+
+    Args:
+      flow_params: θ.
+      key: PRNG key for the reparameterised batch u_n ~ N(0, I).
+      flow: object with ``sample_and_log_prob(params, key, n)`` and
+        ``log_prob(params, x)`` (the Flow contract of docs/ARCHITECTURE.md).
+      reward_fn: x (N, D) -> (N,), the fitted surrogate f (or, for a baseline, an
+        exactly differentiable reward); differentiated through x.
+      num_samples: N (static).
+      alpha, beta: the weights α(t), β(t) of this epoch (may be traced).
+      buffer_x (M, D), buffer_r (M,), buffer_valid (M,): the buffer.
+
+    Returns:
+      (loss, LossParts).
+    """
+    x, log_p = flow.sample_and_log_prob(flow_params, key, num_samples)
+    f = reward_fn(x)
+    i_terms = i_projection_terms(log_p, f, alpha)
+    log_p_b = flow.log_prob(flow_params, jnp.asarray(buffer_x, jnp.float32))
+    w = importance_weights(buffer_r, log_p_b, buffer_valid)
+    m_terms = m_projection_terms(log_p_b, w, buffer_valid)
+    i_loss = jnp.mean(i_terms)
+    m_loss = jnp.sum(m_terms)
+    loss = i_loss + jnp.asarray(beta, jnp.float32) * m_loss
+    parts = LossParts(
+        loss=loss,
+        i_projection=i_loss,
+        m_projection=m_loss,
+        entropy=-jnp.mean(log_p),
+        surrogate_mean=jnp.mean(f),
+    )
+    return loss, parts
