@@ -385,13 +385,18 @@ def planar_exact_success_rate(alpha: Array | float, n_grid: int = 1024,
     return jnp.sum(jnp.where(_tip_distance(centres) < PLANAR_SUCCESS_RADIUS, w, 0.0))
 
 
-def planar_exact_success_rate_np(alpha: float, n_grid: int = 4096, prior: bool = False,
-                                 chunk: int = 512) -> float:
-    """float64 numpy version of ``planar_exact_success_rate`` (row chunks; any n_grid)."""
+def planar_exact_success_rate_np(alpha, n_grid: int = 4096, prior: bool = False,
+                                 chunk: int = 512):
+    """float64 numpy version of ``planar_exact_success_rate`` (row chunks; any n_grid).
+
+    ``alpha`` may be a scalar (returns a float) or a sequence (returns an array), sharing
+    one pass over the grid.
+    """
+    alphas = np.atleast_1d(np.asarray(alpha, np.float64))
     h = 2 * np.pi / n_grid
     axis = -np.pi + h * (np.arange(n_grid) + 0.5)
     l = PLANAR_TOTAL_LENGTH / 2
-    log_w, hits = [], []
+    r_all, hits = [], []
     for start in range(0, n_grid, chunk):
         a, b = np.meshgrid(axis[start:start + chunk], axis, indexing="ij")
         tx = l * (np.cos(a) + np.cos(a + b)) - PLANAR_GOAL[0]
@@ -400,12 +405,16 @@ def planar_exact_success_rate_np(alpha: float, n_grid: int = 4096, prior: bool =
         r = -0.5 * d2 / PLANAR_GOAL_VAR
         if prior:
             r = r - 0.5 * a**2 / PLANAR_PRIOR_VAR_FIRST - 0.5 * b**2 / PLANAR_PRIOR_VAR_REST
-        log_w.append((r / alpha).ravel())
+        r_all.append(r.ravel())
         hits.append((d2 < PLANAR_SUCCESS_RADIUS**2).ravel())
-    log_w = np.concatenate(log_w)
+    r_all = np.concatenate(r_all)
     hits = np.concatenate(hits)
-    w = np.exp(log_w - log_w.max())
-    return float(w[hits].sum() / w.sum())
+    rates = []
+    for a in alphas:
+        w = np.exp((r_all - r_all.max()) / a)
+        rates.append(w[hits].sum() / w.sum())
+    rates = np.asarray(rates)
+    return float(rates[0]) if np.ndim(alpha) == 0 else rates
 
 
 def _planar_reference_rate(alpha: Array, n_links: int, prior: bool, n_grid: int) -> Array:

@@ -111,16 +111,17 @@ def _sq_dists(a: Array, b: Array) -> Array:
 
 
 def median_bandwidth(x: Array, y: Array, max_points: int = 1000) -> Array:
-    """Median pairwise distance of the pooled samples (off-diagonal pairs).
+    """Median heuristic: the median distance between pooled samples.
 
-    Uses the first max_points // 2 points of each set, so the sort stays small.
+    The pooled set is split into two disjoint halves a = (x[:q], y[:q]) and
+    b = (x[q:2q], y[q:2q]), q = max_points // 4 (fewer if a set is smaller), and the median
+    is taken over all |a| x |b| cross distances: distinct pairs only (no zero diagonal),
+    x-x, y-y and x-y pairs in equal numbers, and an O(max_points^2 / 4) sort.
     """
-    half = max(max_points // 2, 1)
-    pooled = jnp.concatenate([x[:half], y[:half]], axis=0)
-    m = pooled.shape[0]
-    d2 = _sq_dists(pooled, pooled)
-    iu = jnp.triu_indices(m, k=1)
-    return jnp.sqrt(jnp.median(d2[iu]))
+    q = max(min(max_points // 4, x.shape[0] // 2, y.shape[0] // 2), 1)
+    a = jnp.concatenate([x[:q], y[:q]], axis=0)
+    b = jnp.concatenate([x[q:2 * q], y[q:2 * q]], axis=0)
+    return jnp.sqrt(jnp.median(_sq_dists(a, b)))
 
 
 def mmd2_rbf(x: Array, y: Array, bandwidth: Array | float | None = None) -> Array:
