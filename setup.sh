@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# One-step set-up on a fresh machine: the package with its test extra, and the
+# OSMesa library MuJoCo's headless renderer needs on a machine without a GPU.
+set -euo pipefail
+cd "$(dirname "$0")"
+if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then
+  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    (apt-get update -qq && apt-get install -y -qq libosmesa6 >/dev/null) \
+      || echo "setup.sh: could not install libosmesa6; rendering will be unavailable" >&2
+  else
+    echo "setup.sh: libOSMesa not found; install libosmesa6 for headless rendering" >&2
+  fi
+fi
+python3 -m pip install -q -e ".[test]"
