@@ -1,0 +1,376 @@
+"""Run configurations of the experiment scripts: validation, flags, building, presets.
+
+A :class:`RunConfig` is the complete, JSON-serialisable description of one training
+run: target, flow, the static settings of ``flowps_jax.train.TrainConfig``, the traced
+hyperparameters of ``Hyper``, the seed, and the run control (epochs, chunking,
+checkpoints). It is stored with every checkpoint, so a run (or a shipped policy) can be
+rebuilt from its work directory alone. Two runs are "the same configuration" when they
+agree on every field except the run control (:data:`RUN_CONTROL`): rerunning on a work
+directory with more ``--epochs`` extends the run, anything else is a different run.
+
+The absl flags of ``experiments/train.py`` and ``experiments/sweep.py`` are generated from
+the fields of RunConfig (:func:`define_flags`), so flag names are field names:
+``--target --flow --epochs --batch --inner_iters --beta --seed`` and so on.
+
+The defaults are the README's main job: a short CPU run on ``gmm`` (about 5 minutes on
+2 cores, see :data:`MAIN_JOB_NOTE`).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import json
+from typing import Any, Mapping, NamedTuple, Sequence
+
+import numpy as np
+
+__all__ = [
+    "ConfigError",
+    "RunConfig",
+    "RUN_CONTROL",
+    "validate",
+    "from_dict",
+    "define_flags",
+    "from_flags",
+    "Built",
+    "build",
+    "Preset",
+    "PRESETS",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration error: the message is one line naming the bad value."""
+
+
+RUN_CONTROL = ("epochs", "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
+
+
+# phi(0.05): duplicates closer than 0.05 in the box normalised to [-1, 1]^D (train.py's default)
+_PC_DEFAULT = float(np.exp(-0.5 * 0.05**2) / np.sqrt(2.0 * np.pi))
+
+
+def _f(default, help_text, kind=None):
+    return dataclasses.field(default=default, metadata={"help": help_text, "kind": kind})
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """One training run. Field docs are the flag help texts (``metadata['help']``)."""
+
+    # target
+    target: str = _f("gmm", "target name: gmm, sparse_gmm, gmm40, planar, grasp3, grasp7")
+    target_kwargs: Any = _f((), "target factory arguments as key=value pairs, e.g. n_links=7,prior=True",
+                            "kwargs")
+    box_low: Any = _f(None, "lower corner of the flow's box, one value per dimension (default: the target's)",
+                      "floats")
+    box_high: Any = _f(None, "upper corner of the flow's box, one value per dimension (default: the target's)",
+                       "floats")
+    # flow
+    flow: str = _f("rq_spline", "flow kind: affine, linear_spline, quadratic_spline, rq_spline")
+    num_layers: int = _f(4, "coupling layers of the flow (thesis: 10)")
+    hidden: int = _f(64, "hidden width of the coupling conditioners")
+    depth: int = _f(2, "hidden layers of the coupling conditioners")
+    num_bins: int = _f(8, "spline bins")
+    bound: float = _f(10.0, "spline interval [-bound, bound], mapped onto the box")
+    flow_seed: int = _f(0, "seed of the flow's fixed permutations (static; not swept)")
+    # static algorithm settings (TrainConfig)
+    batch: int = _f(2000, "samples (reward evaluations) per epoch, N")
+    inner_iters: int = _f(12, "surrogate steps per epoch, I")
+    fresh_inner_samples: bool = _f(False, "thesis variant: a fresh batch for every inner step")
+    buffer_size: int = _f(256, "replay buffer size M")
+    surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
+    unscale: bool = _f(False, "use sigma * f in the loss (non-sparse targets, thesis 6.1)")
+    pretrain_steps: int = _f(0, "maximum-likelihood steps fitting the flow to the uniform on the box")
+    # traced hyperparameters (Hyper)
+    alpha_start: float = _f(0.9, "entropy weight at epoch 0")
+    alpha_end: float = _f(0.5, "entropy weight after the decay")
+    decay_epochs: float = _f(1500.0, "epochs over which alpha falls (beta is 0 until then)")
+    beta: float = _f(1.0, "M-projection weight after the decay")
+    p_c: float = _f(_PC_DEFAULT, "duplicate-filter kernel level, in (0, 1/sqrt(2 pi)); default: radius 0.05")
+    flow_lr: float = _f(1e-3, "Adam learning rate of the flow")
+    surrogate_lr: float = _f(1e-3, "Adam learning rate of the surrogate")
+    seed: int = _f(0, "seed of the run")
+    # run control (not part of a run's identity)
+    epochs: int = _f(2500, "epochs to train (a rerun with more extends the run)")
+    chunk: int = _f(50, "epochs per jitted chunk (progress, metrics.jsonl)")
+    checkpoint_every: int = _f(500, "epochs between checkpoints")
+    keep_checkpoints: int = _f(3, "checkpoints kept")
+    eval_samples: int = _f(2000, "policy samples for the final yardsticks")
+    plot_samples: int = _f(2000, "policy samples for the figure")
+
+    def identity(self) -> dict:
+        """The fields that make two runs the same configuration."""
+        return {k: v for k, v in self.to_dict().items() if k not in RUN_CONTROL}
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["target_kwargs"] = dict(self.target_kwargs)
+        return json.loads(json.dumps(d))
+
+    def replace(self, **kw) -> "RunConfig":
+        return dataclasses.replace(self, **kw)
+
+
+MAIN_JOB_NOTE = (
+    "defaults = the README main job: gmm, rq_spline flow (4 layers, width 64), batch 2000, "
+    "I = 12, alpha 0.9 -> 0.5 over 1500 epochs, 2500 epochs"
+)
+
+_POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "buffer_size", "epochs",
+             "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
+
+
+def _kwargs(value) -> tuple:
+    if isinstance(value, Mapping):
+        items = value.items()
+    else:
+        items = value
+    return tuple(sorted((str(k), v) for k, v in items))
+
+
+def validate(cfg: RunConfig) -> RunConfig:
+    """Checks every field that can be checked without building; returns a normalised copy.
+
+    Raises ConfigError (one line, naming the field and value).
+    """
+    from envs import TARGET_NAMES
+    from flowps_jax.flows import FLOW_KINDS
+
+    if cfg.target not in TARGET_NAMES:
+        raise ConfigError(f"unknown target {cfg.target!r}; choose one of {', '.join(TARGET_NAMES)}")
+    if cfg.flow not in FLOW_KINDS:
+        raise ConfigError(f"unknown flow {cfg.flow!r}; choose one of {', '.join(FLOW_KINDS)}")
+    for name in _POSITIVE:
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ConfigError(f"--{name} must be a positive integer, got {v!r}")
+    if isinstance(cfg.pretrain_steps, bool) or not isinstance(cfg.pretrain_steps, (int, np.integer)) \
+            or cfg.pretrain_steps < 0:
+        raise ConfigError(f"--pretrain_steps must be an integer >= 0, got {cfg.pretrain_steps!r}")
+    hidden = tuple(cfg.surrogate_hidden)
+    if not hidden or not all(isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 1
+                             for h in hidden):
+        raise ConfigError(f"--surrogate_hidden must be positive integers, got {cfg.surrogate_hidden!r}")
+    for name in ("bound", "alpha_start", "alpha_end", "flow_lr", "surrogate_lr"):
+        v = getattr(cfg, name)
+        if not (np.isfinite(v) and v > 0):
+            raise ConfigError(f"--{name} must be a positive number, got {v!r}")
+    for name in ("decay_epochs", "beta"):
+        v = getattr(cfg, name)
+        if not (np.isfinite(v) and v >= 0):
+            raise ConfigError(f"--{name} must be a number >= 0, got {v!r}")
+    pc_max = 1.0 / np.sqrt(2.0 * np.pi)
+    if not (0.0 < cfg.p_c < pc_max):
+        raise ConfigError(f"--p_c must lie in (0, 1/sqrt(2 pi) = {pc_max:.5f}), got {cfg.p_c!r}")
+    if (cfg.box_low is None) != (cfg.box_high is None):
+        raise ConfigError("--box_low and --box_high must be given together")
+    box = {}
+    if cfg.box_low is not None:
+        low = tuple(float(v) for v in cfg.box_low)
+        high = tuple(float(v) for v in cfg.box_high)
+        if len(low) != len(high):
+            raise ConfigError(f"--box_low has {len(low)} values but --box_high has {len(high)}")
+        if not all(np.isfinite(a) and np.isfinite(b) and a < b for a, b in zip(low, high)):
+            raise ConfigError(f"the box needs finite box_low < box_high in every dimension, got {low} and {high}")
+        box = dict(box_low=low, box_high=high)
+    return dataclasses.replace(cfg, target_kwargs=_kwargs(cfg.target_kwargs), surrogate_hidden=tuple(
+        int(h) for h in hidden), **box)
+
+
+def from_dict(d: Mapping[str, Any]) -> RunConfig:
+    """RunConfig from its JSON form (as stored with a checkpoint); unknown keys are an error."""
+    names = {f.name for f in dataclasses.fields(RunConfig)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(f"stored config has unknown field(s) {unknown}")
+    d = dict(d)
+    if "surrogate_hidden" in d:
+        d["surrogate_hidden"] = tuple(d["surrogate_hidden"])
+    for k in ("box_low", "box_high"):
+        if d.get(k) is not None:
+            d[k] = tuple(d[k])
+    return validate(RunConfig(**d))
+
+
+# --------------------------------------------------------------------------- flags
+
+
+def _parse_list(name: str, text, cast) -> tuple | None:
+    if text is None or (isinstance(text, str) and text.strip() == ""):
+        return None
+    parts = text if isinstance(text, (list, tuple)) else str(text).split(",")
+    try:
+        return tuple(cast(p) for p in parts if str(p).strip() != "")
+    except ValueError:
+        raise ConfigError(f"--{name} must be a comma-separated list of numbers, got {text!r}") from None
+
+
+def _parse_kwargs(text) -> tuple:
+    if text is None or str(text).strip() == "":
+        return ()
+    out = {}
+    for item in str(text).split(","):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--target_kwargs must be key=value pairs, got {item!r}")
+        try:
+            out[key.strip()] = ast.literal_eval(value.strip())
+        except (ValueError, SyntaxError):
+            out[key.strip()] = value.strip()
+    return _kwargs(out)
+
+
+def define_flags(flag_values=None, *, skip: Sequence[str] = (), defaults: Mapping[str, Any] | None = None) -> None:
+    """Defines one absl flag per RunConfig field (except ``skip``) in ``flag_values``."""
+    from absl import flags
+
+    fv = flag_values if flag_values is not None else flags.FLAGS
+    defaults = dict(defaults or {})
+    for f in dataclasses.fields(RunConfig):
+        if f.name in skip:
+            continue
+        default = defaults.get(f.name, f.default)
+        help_text = f.metadata["help"]
+        kind = f.metadata["kind"]
+        if kind in ("floats", "ints"):
+            text = None if default is None else ",".join(str(v) for v in default)
+            flags.DEFINE_string(f.name, text, help_text, flag_values=fv)
+        elif kind == "kwargs":
+            text = ",".join(f"{k}={v!r}" for k, v in _kwargs(default)) or None
+            flags.DEFINE_string(f.name, text, help_text, flag_values=fv)
+        elif isinstance(default, bool):
+            flags.DEFINE_boolean(f.name, default, help_text, flag_values=fv)
+        elif isinstance(default, int):
+            flags.DEFINE_integer(f.name, default, help_text, flag_values=fv)
+        elif isinstance(default, float):
+            flags.DEFINE_float(f.name, default, help_text, flag_values=fv)
+        else:
+            flags.DEFINE_string(f.name, default, help_text, flag_values=fv)
+
+
+def from_flags(flag_values=None, **overrides) -> RunConfig:
+    """The validated RunConfig of the parsed flags (fields not defined as flags keep defaults)."""
+    from absl import flags
+
+    fv = flag_values if flag_values is not None else flags.FLAGS
+    kw = {}
+    for f in dataclasses.fields(RunConfig):
+        if f.name not in fv:
+            continue
+        value = fv[f.name].value
+        kind = f.metadata["kind"]
+        if kind == "floats":
+            value = _parse_list(f.name, value, float)
+        elif kind == "ints":
+            value = _parse_list(f.name, value, int)
+        elif kind == "kwargs":
+            value = _parse_kwargs(value)
+        kw[f.name] = value
+    kw.update(overrides)
+    return validate(RunConfig(**kw))
+
+
+# --------------------------------------------------------------------------- building
+
+
+class Built(NamedTuple):
+    """What a RunConfig builds: the target, the flow, the trainer and the Hyper."""
+
+    target: Any
+    flow: Any
+    trainer: Any
+    hyper: Any
+
+
+def train_config(cfg: RunConfig, **overrides):
+    """The ``TrainConfig`` of a RunConfig."""
+    from flowps_jax.train import TrainConfig
+
+    kw = dict(batch_size=cfg.batch, inner_iters=cfg.inner_iters, fresh_inner_samples=cfg.fresh_inner_samples,
+              buffer_size=cfg.buffer_size, surrogate_hidden=tuple(cfg.surrogate_hidden), unscale=cfg.unscale,
+              pretrain_steps=cfg.pretrain_steps)
+    kw.update(overrides)
+    return TrainConfig(**kw)
+
+
+def hyper_of(cfg: RunConfig):
+    """The ``Hyper`` (float32 scalars) of a RunConfig."""
+    from flowps_jax.train import default_hyper
+
+    return default_hyper(alpha_start=cfg.alpha_start, alpha_end=cfg.alpha_end, decay_epochs=cfg.decay_epochs,
+                         beta=cfg.beta, p_c=cfg.p_c, flow_lr=cfg.flow_lr, surrogate_lr=cfg.surrogate_lr)
+
+
+def build(cfg: RunConfig, **train_overrides) -> Built:
+    """Builds target, flow, trainer and Hyper; raises ConfigError for what only building can check."""
+    import envs
+    from flowps_jax.flows import make_flow
+    from flowps_jax.train import make_trainer
+
+    cfg = validate(cfg)
+    try:
+        target = envs.make_target(cfg.target, **dict(cfg.target_kwargs))
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"target {cfg.target!r}: {err}") from None
+    if cfg.box_low is not None:
+        if len(cfg.box_low) != target.dim:
+            raise ConfigError(f"the box has {len(cfg.box_low)} dimensions but target {cfg.target!r} has "
+                              f"{target.dim}")
+        box = (np.asarray(cfg.box_low, np.float32), np.asarray(cfg.box_high, np.float32))
+    else:
+        box = (np.asarray(target.low, np.float32), np.asarray(target.high, np.float32))
+    try:
+        flow = make_flow(cfg.flow, target.dim, num_layers=cfg.num_layers, hidden=cfg.hidden, num_bins=cfg.num_bins,
+                         bound=cfg.bound, depth=cfg.depth, box=box, seed=cfg.flow_seed)
+        trainer = make_trainer(flow, target, train_config(cfg, **train_overrides))
+        hyper = hyper_of(cfg)
+    except ValueError as err:
+        raise ConfigError(" ".join(str(err).split())) from None
+    return Built(target, flow, trainer, hyper)
+
+
+# --------------------------------------------------------------------------- sweep presets
+
+
+class Preset(NamedTuple):
+    """A thesis comparison: base overrides, then a grid.
+
+    base: RunConfig overrides for every configuration.
+    axes: Hyper field -> values (Cartesian product).
+    zipped: joint settings swept as one axis (list of dicts of Hyper fields).
+    figures: the thesis figures it reproduces.
+    """
+
+    description: str
+    base: Mapping[str, Any]
+    axes: Mapping[str, Sequence[float]]
+    zipped: Sequence[Mapping[str, float]]
+    figures: str
+
+
+PRESETS: dict[str, Preset] = {
+    "entropy_speed": Preset(
+        "gmm, affine coupling: alpha 0.9 -> 0.5 over 8,000 (slow) or 4,000 (fast) of 10,000 epochs",
+        dict(target="gmm", flow="affine", num_layers=10, epochs=10000, alpha_start=0.9, alpha_end=0.5),
+        {}, [dict(decay_epochs=8000.0), dict(decay_epochs=4000.0)], "Fig. 6.1 (Fig. 6.3 with --flow=quadratic_spline)"),
+    "inner_iters": Preset(
+        "gmm, affine coupling: surrogate steps per epoch I = 3, 6, 12, 24 (one program: Hyper.inner_iters "
+        "is traced up to the static maximum)",
+        dict(target="gmm", flow="affine", num_layers=10, epochs=10000, inner_iters=24, decay_epochs=8000.0),
+        {"inner_iters": [3.0, 6.0, 12.0, 24.0]}, [], "Figs 6.2, 6.4"),
+    "sparse_entropy_speed": Preset(
+        "sparse_gmm: alpha 1.0 -> 0.5 over 1,000, 4,000 or 8,000 of 10,000 epochs",
+        dict(target="sparse_gmm", flow="quadratic_spline", epochs=10000, alpha_start=1.0, alpha_end=0.5),
+        {"decay_epochs": [1000.0, 4000.0, 8000.0]}, [], "Fig. 6.5"),
+    "sparse_inner_iters": Preset(
+        "sparse_gmm: I = 3, 6, 12, 30",
+        dict(target="sparse_gmm", flow="quadratic_spline", epochs=10000, alpha_start=1.0, decay_epochs=2000.0,
+             inner_iters=30),
+        {"inner_iters": [3.0, 6.0, 12.0, 30.0]}, [], "Fig. 6.7"),
+    "beta": Preset(
+        "sparse_gmm: M-projection weight beta = 0.5, 1, 10, 20",
+        dict(target="sparse_gmm", flow="quadratic_spline", epochs=10000, alpha_start=1.0, decay_epochs=2000.0),
+        {"beta": [0.5, 1.0, 10.0, 20.0]}, [], "Fig. 6.8"),
+}
