@@ -332,15 +332,19 @@ def plot_policy(target, policy_log_fn: ArrayFn | None, policy_x: np.ndarray, pat
     * grasp3: 20 yaw slices of (px, py) histograms of the policy samples.
     * anything else: marginal histograms per dimension.
     """
+    import jax  # only here: the rest of this module needs numpy alone
+
     name = getattr(target, "name", "")
     low, high = np.asarray(target.low), np.asarray(target.high)
-    reward = lambda x: np.asarray(target.reward(x))  # noqa: E731
+    jit_reward = jax.jit(target.reward)
+    reward = lambda x: np.asarray(jit_reward(x))  # noqa: E731
     if name.startswith("planar"):
         tx, tr, _ = importance_resample(reward, low, high, min(len(policy_x), 400), alpha=alpha)
         pr = policy_reward if policy_reward is not None else _batched(reward, np.asarray(policy_x, np.float32))
-        total = float(getattr(target, "info", {}).get("total_length", 3.0)) if isinstance(
-            getattr(target, "info", None), Mapping) else 3.0
-        return plot_planar_postures(tx, tr, policy_x, pr, path, total_length=total, suptitle=suptitle)
+        info = getattr(target, "info", None) or {}
+        total = float(info["link_length"]) * int(info["n_links"]) if "link_length" in info else 3.0
+        goal = tuple(np.asarray(info.get("goal", (2.0, 0.0)), np.float64))
+        return plot_planar_postures(tx, tr, policy_x, pr, path, total_length=total, goal=goal, suptitle=suptitle)
     if name == "grasp3":
         return plot_yaw_slices(policy_x, low, high, path, suptitle=suptitle)
     if target.dim == 2 and policy_log_fn is not None:

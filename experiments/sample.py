@@ -1,0 +1,277 @@
+"""Draw samples from a trained policy; optionally re-evaluate them and rank the best ones.
+
+    python -m experiments.sample --workdir=runs/gmm_default --num_samples=5000
+    python -m experiments.sample --workdir=models/grasp3 --reevaluate --top_k=25 --render
+
+``--workdir`` is a run's work directory or a shipped policy's folder in ``models/`` (the
+same layout: ``checkpoints/`` written by train.py). The configuration comes from the
+checkpoint itself, so no other flag is needed to rebuild the policy.
+
+Writes ``--out`` (default ``<workdir>/samples.npz``) with
+
+* ``x`` (N, D) samples of the policy p(x; θ), ``log_prob`` (N,) their log p(x; θ);
+* ``surrogate`` (N,) the surrogate's estimate of the reward, s·f(x) (s the reward scale
+  of the last epoch, so it is in the units of r);
+* with ``--reevaluate``: ``reward`` (N,) the true r(x) and, where the target has one,
+  ``success`` (N,) (planar: ‖tip − goal‖ < 0.3; grasps: the simulator's verdict);
+
+and beside it ``samples.png`` (the figure of the target, e.g. grasp3's 20 yaw slices).
+
+With ``--top_k`` K (and ``--reevaluate``) two rankings of the N samples are compared:
+
+* by surrogate (the thesis's, §6.4): the K largest s·f(x); biased where f overrates;
+* de-biased: the K most frequent among N importance resamples with self-normalised
+  weights w_i ∝ exp(r(x_i)) / p(x_i) (the true re-evaluated reward, so the resampled set
+  follows the target q̃ = exp r rather than the policy), ties broken by r.
+
+Every top sample is re-tried ``--retries`` (10) times under small pose noise (Gaussian,
+standard deviation ``--retry_noise`` x the box width per dimension, clipped to the box);
+the success rates go into the npz (``top_surrogate_*``, ``top_debiased_*``) and into
+``ranking.md``. ``--render`` draws the attempts of the top-K by surrogate
+(``envs.grasp.render_attempt``) into ``top_attempts.png``, one row per sample.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import configs
+from flowps_jax import checkpoint as ckpt
+from flowps_jax import plotting
+
+__all__ = ["load_run", "success_fn", "importance_ranking", "retry_success", "sample", "main"]
+
+
+def load_run(workdir: str):
+    """(RunConfig, Built, TrainState) of the latest checkpoint in ``workdir``."""
+    if not os.path.isdir(workdir):
+        raise ckpt.CheckpointError(f"no run directory {workdir}")
+    with ckpt.Checkpointer(workdir, read_only=True) as reader:
+        saved = reader.restore_config()
+        try:
+            cfg = configs.from_dict(saved)
+        except (configs.ConfigError, TypeError) as err:
+            raise ckpt.CheckpointError(f"config of the checkpoint in {workdir} is not a run config ({err})") from None
+        built = configs.build(cfg)
+        abstract = jax.eval_shape(built.trainer.init, jax.random.key(cfg.seed), built.hyper)
+        state, _ = reader.restore(abstract)
+    return cfg, built, state
+
+
+def _surrogate_of(built):
+    from flowps_jax.surrogate import make_surrogate
+
+    tc = built.trainer.config
+    t = built.target
+    return make_surrogate(t.dim, hidden=tc.surrogate_hidden, activation=tc.surrogate_activation,
+                          low=np.asarray(t.low, np.float32), high=np.asarray(t.high, np.float32))
+
+
+def success_fn(target) -> Callable | None:
+    """x (N, D) -> success (N,) bool for targets that define one (planar, grasps), else None."""
+    info = target.info
+    if target.name == "planar":
+        goal = jnp.asarray(info["goal"])
+        radius = float(info["success_radius"])
+        tip = info["tip"]
+        return lambda x: jnp.linalg.norm(tip(x) - goal, axis=-1) < radius
+    if target.name in ("grasp3", "grasp7"):
+        rollout, to7 = info["rollout"], info["to_grasp7"]
+        return lambda x: rollout(to7(jnp.asarray(x, jnp.float32)))[1]
+    return None
+
+
+def _batched(fn: Callable, x: np.ndarray, batch: int) -> np.ndarray:
+    """fn over x in fixed-size batches (the last padded), so fn compiles once."""
+    n = x.shape[0]
+    out = []
+    for i in range(0, n, batch):
+        part = x[i:i + batch]
+        pad = batch - part.shape[0]
+        if pad:
+            part = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
+        out.append(np.asarray(fn(jnp.asarray(part)))[:batch - pad])
+    return np.concatenate(out) if out else np.zeros((0,))
+
+
+def importance_ranking(reward: np.ndarray, log_prob: np.ndarray, seed: int = 0):
+    """De-biased ranking: (order, counts, ess) from N importance resamples, w ∝ exp(r) / p.
+
+    order sorts the samples by resample count (descending), ties by reward; ess is the
+    effective sample size (Σw)² / Σw² of the weights.
+    """
+    logw = np.asarray(reward, np.float64) - np.asarray(log_prob, np.float64)
+    logw = np.where(np.isfinite(logw), logw, -np.inf)
+    w = np.exp(logw - np.max(logw))
+    w /= w.sum()
+    rng = np.random.default_rng(seed)
+    counts = np.bincount(rng.choice(len(w), size=len(w), p=w), minlength=len(w))
+    order = np.lexsort((-np.asarray(reward, np.float64), -counts))
+    return order, counts, float(1.0 / np.sum(w ** 2))
+
+
+def retry_success(success: Callable, x_top: np.ndarray, low, high, *, retries: int, noise: float,
+                  seed: int, batch: int) -> np.ndarray:
+    """Share of ``retries`` noisy re-tries of each row of x_top (K, D) that succeed: (K,)."""
+    rng = np.random.default_rng(seed)
+    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+    k = x_top.shape[0]
+    eps = rng.normal(size=(k, retries, x_top.shape[1])).astype(np.float32) * noise * (high - low)
+    trials = np.clip(x_top[:, None, :] + eps, low, high).reshape(k * retries, -1)
+    ok = _batched(success, trials, batch).reshape(k, retries)
+    return ok.mean(axis=1)
+
+
+def _ranking_md(rows_a, rows_b) -> str:
+    head = "| rank | by surrogate: idx | s·f(x) | r(x) | success | retry rate | de-biased: idx | count | r(x) | " \
+           "success | retry rate |"
+    lines = [head, "|" + "---|" * 11]
+    for i, (a, b) in enumerate(zip(rows_a, rows_b)):
+        lines.append(f"| {i + 1} | {a['idx']} | {a['surrogate']:.3f} | {a['reward']:.3f} | {a['success']} | "
+                     f"{a['retry']:.1f} | {b['idx']} | {b['count']} | {b['reward']:.3f} | {b['success']} | "
+                     f"{b['retry']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, reevaluate: bool = False,
+           top_k: int = 0, retries: int = 10, retry_noise: float = 0.01, render: bool = False, seed: int = 0,
+           eval_batch: int = 500, log: Callable[[str], None] = print) -> dict:
+    """Samples (and re-evaluates, ranks, renders) the policy of ``workdir``; returns the npz arrays."""
+    for name, v in (("num_samples", num_samples), ("retries", retries), ("eval_batch", eval_batch)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise configs.ConfigError(f"--{name} must be a positive integer, got {v!r}")
+    if isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer)) or not 0 <= top_k <= num_samples:
+        raise configs.ConfigError(f"--top_k must be an integer in 0..--num_samples={num_samples}, got {top_k!r}")
+    if top_k and not reevaluate:
+        raise configs.ConfigError("--top_k needs --reevaluate (the de-biased ranking uses the true reward)")
+    if render and not top_k:
+        raise configs.ConfigError("--render needs --top_k")
+    if not (np.isfinite(retry_noise) and retry_noise >= 0):
+        raise configs.ConfigError(f"--retry_noise must be >= 0, got {retry_noise!r}")
+    cfg, built, state = load_run(workdir)
+    target, flow = built.target, built.flow
+    if render and target.name not in ("grasp3", "grasp7"):
+        raise configs.ConfigError(f"--render draws grasp attempts; target {target.name!r} has none")
+    out = out or os.path.join(workdir, "samples.npz")
+    out_dir = os.path.dirname(os.path.abspath(out))
+    os.makedirs(out_dir, exist_ok=True)
+
+    key = jax.random.fold_in(jax.random.key(seed), 7)
+    params = state.flow_params
+    x, log_p = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, key, num_samples)
+    sur = _surrogate_of(built)
+    s_f = jax.jit(lambda p, y: state.reward_scale * sur.apply(p, y))(state.sur_params, x)
+    arrays = dict(x=np.asarray(x), log_prob=np.asarray(log_p), surrogate=np.asarray(s_f))
+    x_np = arrays["x"]
+
+    succ = success_fn(target) if reevaluate else None
+    if reevaluate:
+        arrays["reward"] = _batched(jax.jit(target.reward), x_np, min(eval_batch, num_samples)).astype(np.float32)
+        if succ is not None:
+            arrays["success"] = _batched(succ, x_np, min(eval_batch, num_samples)).astype(bool)
+        log(f"re-evaluated {num_samples} samples: mean reward {arrays['reward'].mean():.4g}" + (
+            f", success rate {arrays['success'].mean():.3f}" if "success" in arrays else ""))
+
+    if top_k:
+        by_sur = np.argsort(-arrays["surrogate"], kind="stable")[:top_k]
+        order, counts, ess = importance_ranking(arrays["reward"], arrays["log_prob"], seed)
+        by_deb = order[:top_k]
+        arrays.update(top_surrogate_idx=by_sur, top_debiased_idx=by_deb, resample_counts=counts,
+                      importance_ess=np.float32(ess))
+        rows = {}
+        for name, idx in (("surrogate", by_sur), ("debiased", by_deb)):
+            if succ is not None:
+                rate = retry_success(succ, x_np[idx], target.low, target.high, retries=retries, noise=retry_noise,
+                                     seed=seed + 1, batch=min(eval_batch, top_k * retries))
+                arrays[f"top_{name}_retry_success"] = rate.astype(np.float32)
+            else:
+                rate = np.full(top_k, np.nan)
+            rows[name] = [dict(idx=int(i), surrogate=float(arrays["surrogate"][i]), reward=float(arrays["reward"][i]),
+                               success=bool(arrays["success"][i]) if "success" in arrays else "-",
+                               count=int(counts[i]), retry=float(r)) for i, r in zip(idx, rate)]
+        table = _ranking_md(rows["surrogate"], rows["debiased"])
+        with open(os.path.join(out_dir, "ranking.md"), "w") as fh:
+            fh.write(f"Top {top_k} of {num_samples} samples of {workdir}; retries {retries}, noise {retry_noise} x box "
+                     f"width; importance ESS {ess:.1f}\n\n" + table)
+        log(table.rstrip())
+        if succ is not None:
+            log(f"retry success, top {top_k} by surrogate: {arrays['top_surrogate_retry_success'].mean():.3f}; "
+                f"de-biased: {arrays['top_debiased_retry_success'].mean():.3f}")
+
+    tmp = out + ".tmp.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, out)
+    plotting.plot_policy(target, lambda y: np.asarray(flow.log_prob(params, jnp.asarray(y))), x_np,
+                         os.path.join(out_dir, "samples.png"), alpha=float(cfg.alpha_end),
+                         policy_reward=arrays.get("reward"), suptitle=f"{workdir}: {num_samples} samples")
+    if render:
+        _render(target, x_np[arrays["top_surrogate_idx"]], arrays, out_dir)
+    log(f"wrote {out}")
+    return arrays
+
+
+def _render(target, x_top: np.ndarray, arrays: dict, out_dir: str) -> str:
+    from envs.grasp import render_attempt
+
+    to7 = target.info["to_grasp7"]
+    config = target.info["config"]
+    x7 = np.asarray(to7(jnp.asarray(x_top, jnp.float32)))
+    frames = os.path.join(out_dir, "frames")
+    os.makedirs(frames, exist_ok=True)
+    rows, titles = [], []
+    for rank, (i, pose) in enumerate(zip(arrays["top_surrogate_idx"], x7)):
+        rows.append(render_attempt(pose, config, os.path.join(frames, f"top{rank + 1:02d}")))
+        rate = arrays.get("top_surrogate_retry_success")
+        titles.append(f"#{rank + 1} (sample {int(i)})" + (f"\nretry {rate[rank]:.1f}" if rate is not None else ""))
+    return plotting.plot_image_grid(rows, os.path.join(out_dir, "top_attempts.png"), row_titles=titles,
+                                    col_titles=["placed", "closed", "lifted"])
+
+
+def main(argv) -> int:
+    from absl import flags, logging
+
+    logging.set_verbosity(logging.WARNING)
+    if len(argv) > 1:
+        print(f"sample.py: error: unexpected arguments {argv[1:]}", file=sys.stderr)
+        return 2
+    fv = flags.FLAGS
+    try:
+        if not fv.workdir:
+            raise configs.ConfigError("--workdir is required (a run's work directory or a folder in models/)")
+        sample(fv.workdir, num_samples=fv.num_samples, out=fv.out, reevaluate=fv.reevaluate, top_k=fv.top_k,
+               retries=fv.retries, retry_noise=fv.retry_noise, render=fv.render, seed=fv.seed)
+    except configs.ConfigError as err:
+        print(f"sample.py: error: {err}", file=sys.stderr)
+        return 2
+    except ckpt.CheckpointError as err:
+        print(f"sample.py: error: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _define_flags() -> None:
+    from absl import flags
+
+    flags.DEFINE_string("workdir", None, "a run's work directory, or a shipped policy's folder in models/")
+    flags.DEFINE_integer("num_samples", 2000, "samples to draw")
+    flags.DEFINE_string("out", None, "output .npz (default <workdir>/samples.npz)")
+    flags.DEFINE_boolean("reevaluate", False, "re-evaluate the samples with the true reward (and success)")
+    flags.DEFINE_integer("top_k", 0, "compare the top-k by surrogate with a de-biased top-k (needs --reevaluate)")
+    flags.DEFINE_integer("retries", 10, "noisy re-tries of each top sample")
+    flags.DEFINE_float("retry_noise", 0.01, "re-try noise: standard deviation as a share of the box width")
+    flags.DEFINE_boolean("render", False, "render the top-k attempts by surrogate (grasp targets)")
+    flags.DEFINE_integer("seed", 0, "seed of the samples")
+
+
+if __name__ == "__main__":
+    from absl import app
+
+    _define_flags()
+    app.run(main)
