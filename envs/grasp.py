@@ -1,0 +1,244 @@
+"""MJX grasp task: ``grasp7`` and ``grasp3`` (METHOD.md §5, thesis §5 and §6.4).
+
+A batch of grasp attempts is one pure, jittable function of the actions:
+
+    rollout = make_rollout(GraspConfig())
+    reward, success, info = rollout(x)          # x (N, 7) float32
+
+Each attempt (``envs/grasp_model.py`` has the details): the brick rests settled on the tray
+floor; the open gripper is placed exactly at the pose x[:6]; the gripper closes towards the
+commanded gap x[6] with a constant finger force; the hand lifts 0.1 m and holds.  Success:
+the brick rose >= 5 cm and both fingers touch it at the end.  A pose that starts in
+penetration with the brick or the floor (closed-form box distances of
+``envs/grasp_geometry.py``; the reference uses MuJoCo's collision on a check model) is parked 0.3 m
+above the tray instead, simulated harmlessly and counted as a failure; an attempt whose state
+turns non-finite fails too; both are flagged.  Reward (thesis §5.3):
+
+    r(x) = log(success_high if success else success_low) + log N(|mu_g - mu_t|; l, v),
+
+mu_g the TCP x[:3], mu_t the brick's rest centre.  ``reference_rollout`` runs the same attempts
+in plain MuJoCo (``envs/grasp_reference.py``); ``render_attempt`` draws one
+(``envs/grasp_render.py``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from envs import grasp_geometry as gg
+from envs import grasp_model as gm
+from envs.grasp_model import (GRASP3_HIGH, GRASP3_LOW, GRASP7_HIGH, GRASP7_LOW,
+                              GraspConfig, near_brick_actions)
+
+__all__ = [
+    "GraspConfig",
+    "GraspRollout",
+    "GRASP7_LOW",
+    "GRASP7_HIGH",
+    "GRASP3_LOW",
+    "GRASP3_HIGH",
+    "make_rollout",
+    "reference_rollout",
+    "render_attempt",
+    "expand_grasp3",
+    "count_yaw_modes",
+    "near_brick_actions",
+    "make_grasp_target",
+]
+
+
+def expand_grasp3(x3: jax.Array, config: GraspConfig = GraspConfig()) -> jax.Array:
+    """grasp3 -> grasp7 actions: (N, 3) (px, py, yaw) -> (N, 7) with pz = config.grasp3_pz,
+    roll = grasp3_roll, pitch = grasp3_pitch, gap = grasp3_gap (METHOD §5)."""
+    x3 = jnp.asarray(x3)
+    if x3.ndim != 2 or x3.shape[1] != 3:
+        raise ValueError(f"grasp3 actions must have shape (N, 3), got {x3.shape}")
+    return gm.expand_grasp3_np(x3, config, xp=jnp)
+
+
+class GraspRollout:
+    """The jitted batch of attempts (what ``make_rollout`` returns).
+
+    ``rollout(x)`` with x (N, 7) returns (reward (N,) float32, success (N,) bool, info) where
+    info holds (N,) arrays ``lift`` (rise of the brick's centre, m), ``contact_left``,
+    ``contact_right``, ``start_penetration``, ``nonfinite`` and (N, 3) ``brick_pos`` (final
+    brick centre).  ``num_traces`` counts how often the batch function was traced (once per
+    batch size and dtype, for the compile-once test).
+    """
+
+    def __init__(self, config: GraspConfig, fn: Callable, models: gm.GraspModels):
+        self.config = config
+        self.models = models
+        self._fn = fn
+        self._jit = jax.jit(fn)
+        self._traces = 0
+
+    @property
+    def num_traces(self) -> int:
+        return self._traces
+
+    def unjitted(self, x):
+        """The batch function without ``jax.jit`` (for use inside a caller's own jit)."""
+        return self._fn(x)
+
+    def __call__(self, x):
+        return self._jit(x)
+
+
+@functools.lru_cache(maxsize=8)
+def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
+    """Build the MJX rollout of a batch of grasp attempts for ``config`` (cached per config,
+    so every user of one config shares one compiled function per batch size).
+
+    The returned callable is pure and deterministic: x (N, 7) -> (reward, success, info), vmapped
+    over attempts, a ``lax.scan`` over the ``config.num_steps`` physics steps; it compiles once
+    per batch size.  Any input is safe: non-finite entries are replaced by the box centre (and
+    the attempt fails, flagged ``nonfinite``), everything is clipped to the grasp7 box.
+    """
+    models = gm.build_models(config)
+    m = mjx.put_model(models.sim, impl=config.impl)
+    d_template = mjx.make_data(m)
+    geo = gg.scene_geometry(models.sim)
+
+    f32 = jnp.float32
+    low, high = jnp.asarray(GRASP7_LOW), jnp.asarray(GRASP7_HIGH)
+    brick_qpos = jnp.asarray(models.brick_qpos, f32)
+    parked = jnp.asarray(gm.PARKED_POSE, f32)
+    kp, kv, mass = (np.asarray(a, np.float64) for a in (models.kp, models.kv, models.mount_mass))
+    brick_z0 = float(models.brick_qpos[2])
+
+    def one_attempt(pose, gap, qpos0):
+        ctrl = gm.control_schedule(pose[None], gap[None], config, kp, kv, mass, xp=jnp)[0]
+        d0 = d_template.replace(qpos=qpos0, ctrl=ctrl[0])
+
+        def step(d, u):
+            return mjx.step(m, d.replace(ctrl=u)), None
+
+        d, _ = jax.lax.scan(step, d0, ctrl)
+        return d.qpos, d.qvel
+
+    rollout_obj = None
+
+    def batch(x):
+        rollout_obj._traces += 1
+        x = jnp.asarray(x, f32)
+        if x.ndim != 2 or x.shape[1] != 7:
+            raise ValueError(f"actions must have shape (N, 7), got {x.shape}")
+        x_safe, finite_in = gm.sanitize_actions(x, low, high, xp=jnp)
+        pose, gap = gm.mount_pose(x_safe, xp=jnp)
+        qpos0 = gm.start_qpos(pose, brick_qpos, xp=jnp)
+        dist0 = gg.check_distances(qpos0, geo, xp=jnp)  # (N, hand 3, obstacle 3)
+        pen = jnp.any(dist0 < -config.penetration_tol, axis=(1, 2))
+        pose = jnp.where(pen[:, None], parked[None], pose)
+        qpos0 = gm.start_qpos(pose, brick_qpos, xp=jnp)
+        qpos, qvel = jax.vmap(one_attempt)(pose, gap, qpos0)
+        finite_state = jnp.all(jnp.isfinite(qpos), axis=-1) & jnp.all(jnp.isfinite(qvel), axis=-1)
+        qpos = jnp.where(finite_state[:, None], qpos, qpos0)
+        dist1 = gg.check_distances(qpos, geo, xp=jnp)
+        left = jnp.min(dist1[:, 0, :2], axis=-1) < config.contact_tol
+        right = jnp.min(dist1[:, 1, :2], axis=-1) < config.contact_tol
+        left = left & finite_state & ~pen
+        right = right & finite_state & ~pen
+        lift = jnp.where(finite_state, qpos[:, 10] - brick_z0, 0.0)
+        nonfinite = ~(finite_state & finite_in)
+        success = (lift >= config.success_lift) & left & right & ~pen & ~nonfinite
+        reward = gm.grasp_reward(x_safe[:, :3], success, config, xp=jnp)
+        info = {"lift": lift, "contact_left": left, "contact_right": right,
+                "start_penetration": pen, "nonfinite": nonfinite,
+                "brick_pos": jnp.where(finite_state[:, None], qpos[:, 8:11], 0.0)}
+        return reward, success, info
+
+    rollout_obj = GraspRollout(config, batch, models)
+    return rollout_obj
+
+
+def reference_rollout(x, config: GraspConfig = GraspConfig(), nthread: int | None = None):
+    """Plain-MuJoCo reference of ``make_rollout(config)(x)`` (envs/grasp_reference.py)."""
+    from envs.grasp_reference import reference_rollout as _reference
+
+    return _reference(np.asarray(x), config, nthread)
+
+
+def render_attempt(x7, config: GraspConfig = GraspConfig(), path_prefix: str = "grasp",
+                   **kwargs) -> list:
+    """PNG images (placed, closed, lifted) of one attempt (envs/grasp_render.py)."""
+    from envs.grasp_render import render_attempt as _render
+
+    return _render(x7, config, path_prefix, **kwargs)
+
+
+def count_yaw_modes(yaw: jax.Array, mask: jax.Array, num_bins: int = 36,
+                    min_share: float = 0.02) -> jax.Array:
+    """Number of distinct yaw modes among the masked samples (METHOD §6: cluster on yaw mod 2pi).
+
+    The yaws (mod 2 pi) are histogrammed into ``num_bins`` circular bins; a bin is occupied
+    when it holds at least ``min_share`` of the masked samples (and at least one); a mode is a
+    maximal circular run of occupied bins.  Returns an int32 scalar (0 when nothing is masked).
+    """
+    frac = jnp.mod(yaw, 2 * math.pi) / (2 * math.pi)
+    idx = jnp.clip((frac * num_bins).astype(jnp.int32), 0, num_bins - 1)
+    counts = jnp.zeros(num_bins, jnp.float32).at[idx].add(mask.astype(jnp.float32))
+    total = jnp.sum(counts)
+    occupied = (counts >= jnp.maximum(min_share * total, 1.0)) & (counts > 0)
+    starts = occupied & ~jnp.roll(occupied, 1)
+    runs = jnp.sum(starts.astype(jnp.int32))
+    return jnp.where(jnp.all(occupied), 1, runs).astype(jnp.int32)
+
+
+def make_grasp_target(name: str, config: GraspConfig | None = None, **kwargs):
+    """The ``grasp7`` / ``grasp3`` targets of the registry (envs/__init__.py).
+
+    Args:
+      name: "grasp7" (x = (px, py, pz, roll, pitch, yaw, gap)) or "grasp3" (x = (px, py, yaw)).
+      config: a GraspConfig; alternatively its fields as keyword arguments.
+    Returns:
+      envs.targets.Target with reward r(x) (N,) float32 and evaluate(key, x, log_prob_fn,
+      alpha) -> success_rate, mean_reward, mean_lift, start_penetration_rate, nonfinite_rate,
+      num_yaw_modes (among successes).  info holds the config, the rollout, the reference and
+      the box.
+    """
+    from envs.targets import Target
+
+    if name not in ("grasp7", "grasp3"):
+        raise ValueError(f"unknown grasp target {name!r}; valid: grasp7, grasp3")
+    if config is None:
+        config = GraspConfig(**kwargs)
+    elif kwargs:
+        raise ValueError(f"pass either config or GraspConfig fields, got both: {sorted(kwargs)}")
+    rollout = make_rollout(config)
+    if name == "grasp7":
+        dim, low, high = 7, GRASP7_LOW, GRASP7_HIGH
+        to7 = lambda x: x  # noqa: E731
+    else:
+        dim, low, high = 3, GRASP3_LOW, GRASP3_HIGH
+        to7 = lambda x: expand_grasp3(x, config)  # noqa: E731
+
+    def reward(x):
+        return rollout(to7(jnp.asarray(x, jnp.float32)))[0]
+
+    def evaluate(key, x, log_prob_fn=None, alpha=1.0):
+        del key, log_prob_fn, alpha  # the simulator is the yardstick; nothing is tempered
+        x7 = to7(jnp.asarray(x, jnp.float32))
+        r, success, info = rollout(x7)
+        yaw = jnp.clip(jnp.nan_to_num(x7[:, 5]), -math.pi, math.pi)
+        return {
+            "success_rate": jnp.mean(success.astype(jnp.float32)),
+            "mean_reward": jnp.mean(r),
+            "mean_lift": jnp.mean(info["lift"]),
+            "start_penetration_rate": jnp.mean(info["start_penetration"].astype(jnp.float32)),
+            "nonfinite_rate": jnp.mean(info["nonfinite"].astype(jnp.float32)),
+            "num_yaw_modes": count_yaw_modes(yaw, success).astype(jnp.float32),
+        }
+
+    info = {"config": config, "rollout": rollout, "to_grasp7": to7,
+            "reference": lambda x: reference_rollout(np.asarray(to7(jnp.asarray(x))), config),
+            "brick_centre": gm.BRICK_CENTRE.copy()}
+    return Target(name=name, dim=dim, low=low.copy(), high=high.copy(), reward=reward,
+                  evaluate=evaluate, info=info)

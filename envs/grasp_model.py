@@ -1,0 +1,439 @@
+"""The grasp task's model, configuration and control schedule (METHOD.md §5, thesis §5.2-5.3).
+
+This module holds everything that the MJX rollout (``envs/grasp.py``) and the plain-MuJoCo
+reference (``envs/grasp_reference.py``) share, so that both run the same attempt:
+
+* ``GraspConfig``: physics settings, durations, success test, reward parameters, grasp3 pose.
+* ``build_models(config)``: the simulation ``MjModel`` (explicit contact pairs of fingers,
+  brick and tray floor only) and the *check* ``MjModel`` (same bodies and joints, pairs of
+  fingers and palm with the brick and the floor, with a margin), plus the settled brick state
+  and the mount servo gains.
+* ``control_schedule``: the open-loop controls of one attempt, written against an array
+  module (numpy for the reference, jax.numpy for MJX), so the control logic is one function.
+* ``sanitize_actions`` and ``grasp_reward``: the guards and the reward r = s + r_l.
+
+One attempt (METHOD §5): the brick rests in its settled pose; the open gripper (pads 0.04 m
+from the TCP each) is placed exactly at the pose; from t = 0 the gripper servo closes towards
+the commanded gap; from ``close_time`` the mount lifts the hand by ``lift_height`` along world
+z on a minimum-jerk profile over ``lift_time``; then it holds for ``hold_time``.  Success: the
+brick's centre rose by at least ``success_lift`` and both fingers are within ``contact_tol`` of
+the brick (body or studs) at the end, and the attempt started free of penetration and stayed
+finite.
+
+Action x = (px, py, pz, roll, pitch, yaw, gap): (px, py, pz) is the TCP in world metres,
+(roll, pitch, yaw) the extrinsic x-y-z angles (R = Rz(yaw) Ry(pitch) Rx(roll)), gap the pad
+distance commanded after closing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import os
+from typing import Any, NamedTuple
+
+import mujoco
+import numpy as np
+
+__all__ = [
+    "GraspConfig",
+    "GraspModels",
+    "GRASP7_LOW",
+    "GRASP7_HIGH",
+    "GRASP3_LOW",
+    "GRASP3_HIGH",
+    "BRICK_CENTRE",
+    "BRICK_HALF_SIZE",
+    "MAX_OPENING",
+    "SCENE_XML",
+    "build_models",
+    "control_schedule",
+    "sanitize_actions",
+    "grasp_reward",
+    "expand_grasp3_np",
+    "near_brick_actions",
+]
+
+SCENE_XML = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                         "models", "grasp_scene.xml")
+
+#: Centre of the brick's body box at rest (its bottom face's centre is (0.6, 0, 0)), mu_t.
+BRICK_CENTRE = np.array([0.6, 0.0, 0.0048], np.float64)
+#: Half sizes of the brick's body box (31.8 x 15.8 x 9.6 mm).
+BRICK_HALF_SIZE = np.array([0.0159, 0.0079, 0.0048], np.float64)
+#: Largest pad distance of the open gripper; the gap's upper bound.
+MAX_OPENING = 0.08
+#: Pad opening of each finger (distance of its pad from the TCP) when the gripper is open.
+_OPEN_Q = MAX_OPENING / 2
+
+GRASP7_LOW = np.array([0.5, -0.1, 0.0, -np.pi, -np.pi, -np.pi, 0.0], np.float32)
+GRASP7_HIGH = np.array([0.7, 0.1, 0.1, np.pi, np.pi, np.pi, MAX_OPENING], np.float32)
+GRASP3_LOW = GRASP7_LOW[[0, 1, 5]].copy()
+GRASP3_HIGH = GRASP7_HIGH[[0, 1, 5]].copy()
+
+_INTEGRATORS = {"euler": mujoco.mjtIntegrator.mjINT_EULER,
+                "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
+_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL,
+          "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+
+_MOUNT_JOINTS = ("mount_x", "mount_y", "mount_z", "mount_yaw", "mount_pitch", "mount_roll")
+_SIM_PAIRS = ("left_brick", "right_brick", "left_studs", "right_studs", "brick_floor",
+              "left_floor", "right_floor")
+_HAND_GEOMS = ("finger_left", "finger_right", "palm")
+_OBSTACLE_GEOMS = ("brick_body", "brick_studs", "floor")
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspConfig:
+    """Settings of one grasp attempt; every default is justified in docs/grasp.md.
+
+    Physics:
+      timestep: s.  integrator: "euler" (semi-implicit, joint damping implicit) or
+      "implicitfast".  cone: "pyramidal" or "elliptic".  solver: "newton" or "cg".
+      iterations, ls_iterations: constraint-solver and line-search iteration caps.
+      contact_timeconst: solref time constant of all contact pairs (s); 0 means 2 * timestep
+      (the stiffest that MuJoCo's reference safety allows).  contact_dampratio: solref's
+      damping ratio.  contact_solimp: (dmin, dmax, width) of the pairs.
+      pad_friction: sliding friction of finger-brick pairs.  floor_friction: of brick-floor
+      and finger-floor pairs.  finger_condim_floor: condim of the finger-floor pairs.
+      use_stud_pairs: simulate finger-stud contacts (the stud envelope box).
+    Gripper and mount:
+      finger_force: the constant finger force F (N): the servo saturates at +-F.
+      finger_kp: servo stiffness on the pad distance (N/m); the force is F whenever the pads
+        stand more than F / finger_kp short of the commanded gap.
+      finger_damping: joint damping of each finger (N s/m): closing speed F / damping.
+      mount_bandwidth: natural frequency (rad/s) of the critically damped mount servos.
+    Attempt:
+      close_time, lift_time, hold_time: phase durations (s); lift_height: m.
+    Success and flags:
+      success_lift: brick rise that counts (m).  contact_tol: a finger touches the brick when
+      their distance is below this (m).  penetration_tol: a start pose penetrates when a
+      hand geom is deeper than this in the brick or the floor (m).
+      settle_time: time the brick settles on the floor before the attempts (s, plain MuJoCo).
+    Reward (thesis §5.3): r = log(success_high or success_low) + log N(|mu_g - mu_t|; l, v).
+    grasp3 (METHOD §5): the fixed pz, roll, pitch and gap.
+    impl: MJX backend ("jax").
+    """
+
+    timestep: float = 0.004
+    integrator: str = "euler"
+    cone: str = "pyramidal"
+    solver: str = "newton"
+    iterations: int = 8
+    ls_iterations: int = 8
+    contact_timeconst: float = 0.0
+    contact_dampratio: float = 1.0
+    contact_solimp: tuple = (0.95, 0.99, 0.001)
+    pad_friction: float = 1.0
+    floor_friction: float = 0.5
+    finger_condim_floor: int = 3
+    use_stud_pairs: bool = True
+    finger_force: float = 2.0
+    finger_kp: float = 4000.0
+    finger_damping: float = 5.0
+    mount_bandwidth: float = 100.0
+    close_time: float = 0.1
+    lift_time: float = 0.1
+    hold_time: float = 0.05
+    lift_height: float = 0.1
+    success_lift: float = 0.05
+    contact_tol: float = 0.001
+    penetration_tol: float = 1e-4
+    settle_time: float = 0.3
+    success_high: float = 1.0
+    success_low: float = 0.01
+    reward_l: float = 0.0
+    reward_v: float = 0.0025
+    grasp3_pz: float = 0.009
+    grasp3_roll: float = 0.0
+    grasp3_pitch: float = 0.0
+    grasp3_gap: float = 0.005
+    impl: str = "jax"
+
+    def __post_init__(self):
+        def positive(name):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"GraspConfig.{name} must be a positive number, got {value!r}")
+
+        for name in ("timestep", "finger_force", "finger_kp", "finger_damping",
+                     "mount_bandwidth", "close_time", "lift_time", "lift_height",
+                     "success_lift", "contact_tol", "penetration_tol", "settle_time",
+                     "success_high", "success_low", "reward_v", "contact_dampratio",
+                     "pad_friction", "floor_friction"):
+            positive(name)
+        if not (isinstance(self.hold_time, (int, float)) and self.hold_time >= 0):
+            raise ValueError(f"GraspConfig.hold_time must be >= 0, got {self.hold_time!r}")
+        if self.contact_timeconst < 0:
+            raise ValueError(
+                f"GraspConfig.contact_timeconst must be >= 0, got {self.contact_timeconst!r}")
+        if self.integrator not in _INTEGRATORS:
+            raise ValueError(f"GraspConfig.integrator must be one of {sorted(_INTEGRATORS)}, "
+                             f"got {self.integrator!r}")
+        if self.cone not in _CONES:
+            raise ValueError(f"GraspConfig.cone must be one of {sorted(_CONES)}, got {self.cone!r}")
+        if self.solver not in _SOLVERS:
+            raise ValueError(
+                f"GraspConfig.solver must be one of {sorted(_SOLVERS)}, got {self.solver!r}")
+        for name in ("iterations", "ls_iterations"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"GraspConfig.{name} must be an int >= 1, got {value!r}")
+        if self.finger_condim_floor not in (1, 3):
+            raise ValueError(
+                f"GraspConfig.finger_condim_floor must be 1 or 3, got {self.finger_condim_floor!r}")
+        if len(self.contact_solimp) != 3 or not 0 < self.contact_solimp[0] <= \
+                self.contact_solimp[1] < 1:
+            raise ValueError(f"GraspConfig.contact_solimp must be (dmin, dmax, width) with "
+                             f"0 < dmin <= dmax < 1, got {self.contact_solimp!r}")
+        if self.mount_bandwidth * self.timestep > 0.6:
+            raise ValueError(
+                f"GraspConfig.mount_bandwidth * timestep must be <= 0.6 for a stable servo, got "
+                f"{self.mount_bandwidth} * {self.timestep}")
+        if self.success_lift > self.lift_height:
+            raise ValueError(f"GraspConfig.success_lift {self.success_lift} exceeds "
+                             f"lift_height {self.lift_height}")
+        if not 0.0 <= self.grasp3_gap <= MAX_OPENING:
+            raise ValueError(f"GraspConfig.grasp3_gap must lie in [0, {MAX_OPENING}], "
+                             f"got {self.grasp3_gap!r}")
+        if not GRASP7_LOW[2] <= self.grasp3_pz <= GRASP7_HIGH[2]:
+            raise ValueError(f"GraspConfig.grasp3_pz must lie in [0, 0.1], got {self.grasp3_pz!r}")
+        if self.impl != "jax":
+            raise ValueError(f"GraspConfig.impl must be 'jax', got {self.impl!r}")
+        # the finger servo with both fingers on the tendon: stiffness 2 kp per finger, mass
+        # m_f + armature; semi-implicit Euler with implicit damping b is stable while
+        # dt^2 2 kp / m < 2 (2 + dt b / m).
+        m_f = 0.05
+        dt = self.timestep
+        if dt * dt * 2 * self.finger_kp / m_f >= 2 * (2 + dt * self.finger_damping / m_f):
+            raise ValueError(f"GraspConfig.finger_kp {self.finger_kp} is unstable at timestep {dt}")
+
+    @property
+    def num_steps(self) -> int:
+        """Physics steps of one attempt: (close + lift + hold) / timestep, rounded."""
+        return int(round((self.close_time + self.lift_time + self.hold_time) / self.timestep))
+
+
+class GraspModels(NamedTuple):
+    """Compiled models and the facts both rollouts need.
+
+    sim: the simulation MjModel.  check: the check MjModel (same qpos layout).
+    brick_qpos: (7,) settled free-joint pose of the brick.  kp, kv: (6,) mount servo gains
+    (kv is the mount joints' damping).  mount_mass: (6,) diagonal of the mount's mass matrix.
+    check_left, check_right, check_pen: (npair,) bool masks over the check model's pairs:
+    left / right finger with the brick, and every pair (for penetration).
+    """
+
+    sim: Any
+    check: Any
+    brick_qpos: np.ndarray
+    kp: np.ndarray
+    kv: np.ndarray
+    mount_mass: np.ndarray
+    check_left: np.ndarray
+    check_right: np.ndarray
+
+
+def _configure_spec(spec: mujoco.MjSpec, config: GraspConfig, servo: tuple | None) -> None:
+    opt = spec.option
+    opt.timestep = config.timestep
+    opt.integrator = int(_INTEGRATORS[config.integrator])
+    opt.cone = int(_CONES[config.cone])
+    opt.solver = int(_SOLVERS[config.solver])
+    opt.iterations = config.iterations
+    opt.ls_iterations = config.ls_iterations
+    timeconst = config.contact_timeconst or 2 * config.timestep
+    solimp = list(config.contact_solimp) + [0.5, 2.0]
+    for pair in spec.pairs:
+        pair.solref = [timeconst, config.contact_dampratio]
+        pair.solimp = solimp
+        pad = pair.name in ("left_brick", "right_brick", "left_studs", "right_studs")
+        mu = config.pad_friction if pad else config.floor_friction
+        pair.friction = [mu, mu, 0.005, 0.0001, 0.0001]
+        pair.condim = config.finger_condim_floor if pair.name in ("left_floor",
+                                                                   "right_floor") else 3
+    if not config.use_stud_pairs:
+        for pair in list(spec.pairs):
+            if pair.name in ("left_studs", "right_studs"):
+                spec.delete(pair)
+    grip = spec.actuator("gripper")
+    grip.gainprm[0] = config.finger_kp
+    grip.biasprm[1] = -config.finger_kp
+    grip.forcerange = [-config.finger_force, config.finger_force]
+    for name in ("finger_left", "finger_right"):
+        spec.joint(name).damping[0] = config.finger_damping
+    if servo is not None:
+        kp, kv = servo
+        for i, name in enumerate(_MOUNT_JOINTS):
+            spec.joint(name).damping[0] = kv[i]
+            act = spec.actuator(name)
+            act.gainprm[0] = kp[i]
+            act.biasprm[1] = -kp[i]
+
+
+def _mount_mass(model: mujoco.MjModel) -> np.ndarray:
+    """Diagonal of the mass matrix on the 6 mount dofs at the home pose (upright hand)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    return np.diag(full)[:6].copy()
+
+
+def _settle_brick(model: mujoco.MjModel, settle_time: float) -> np.ndarray:
+    """Brick pose after ``settle_time`` s on the floor with the hand parked (plain MuJoCo)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    for _ in range(int(round(settle_time / model.opt.timestep))):
+        mujoco.mj_step(model, data)
+    qpos = data.qpos[8:15].copy()
+    if not np.all(np.isfinite(qpos)) or abs(qpos[2] - BRICK_CENTRE[2]) > 1e-3:
+        raise ValueError(f"the brick did not settle on the floor: qpos {qpos}")
+    return qpos
+
+
+@functools.lru_cache(maxsize=16)
+def build_models(config: GraspConfig = GraspConfig()) -> GraspModels:
+    """Compile the simulation and check models for ``config`` (cached per config)."""
+    spec = mujoco.MjSpec.from_file(SCENE_XML)
+    _configure_spec(spec, config, None)
+    mount_mass = _mount_mass(spec.compile())
+    omega = config.mount_bandwidth
+    kp = mount_mass * omega ** 2
+    kv = 2.0 * omega * mount_mass
+    _configure_spec(spec, config, (kp, kv))
+    sim = spec.compile()
+
+    check_spec = spec.copy()
+    for pair in list(check_spec.pairs):
+        check_spec.delete(pair)
+    left, right = [], []
+    for hand in _HAND_GEOMS:
+        for obstacle in _OBSTACLE_GEOMS:
+            pair = check_spec.add_pair()
+            pair.name = f"check_{hand}_{obstacle}"
+            pair.geomname1 = obstacle if obstacle == "floor" else hand
+            pair.geomname2 = hand if obstacle == "floor" else obstacle
+            pair.margin = config.contact_tol
+            left.append(hand == "finger_left" and obstacle != "floor")
+            right.append(hand == "finger_right" and obstacle != "floor")
+    check = check_spec.compile()
+    brick_qpos = _settle_brick(sim, config.settle_time)
+    return GraspModels(sim=sim, check=check, brick_qpos=brick_qpos, kp=kp, kv=kv,
+                       mount_mass=mount_mass, check_left=np.array(left),
+                       check_right=np.array(right))
+
+
+def sanitize_actions(x, low, high, xp=np):
+    """Guard actions: non-finite entries -> box centre, then clip to the box.
+
+    Args:
+      x: (N, D) actions.  low, high: (D,) box.  xp: numpy or jax.numpy.
+    Returns:
+      (x_safe (N, D), finite (N,) bool: the action was finite).
+    """
+    low = xp.asarray(low, x.dtype)
+    high = xp.asarray(high, x.dtype)
+    finite = xp.all(xp.isfinite(x), axis=-1)
+    x = xp.where(xp.isfinite(x), x, 0.5 * (low + high))
+    return xp.clip(x, low, high), finite
+
+
+def control_schedule(pose, gap, config: GraspConfig, kp, kv, mount_mass, xp=np):
+    """Open-loop controls of a batch of attempts.
+
+    The control of step k (applied from t_k = k dt to t_{k+1}) uses the reference at t_{k+1}:
+    mount ctrl_i = q_ref_i + (kv_i / kp_i) v_ref_i + (M_ii / kp_i) a_ref_i, i.e. a position
+    servo kp (q_ref - q) + kv (v_ref - qdot) + M a_ref, whose kv term is the joint damping.
+    Only mount z moves: z_ref = pz + h S(u), u = clip((t - close_time) / lift_time, 0, 1),
+    S(u) = 10u^3 - 15u^4 + 6u^5 (minimum jerk).  The gripper's ctrl is the gap throughout.
+
+    Args:
+      pose: (N, 6) mount targets (px, py, pz, yaw, pitch, roll) in joint order.
+      gap: (N,) commanded pad distance.
+    Returns:
+      (N, T, 7) controls, T = config.num_steps.
+    """
+    num = config.num_steps
+    dt = config.timestep
+    t = (xp.arange(num, dtype=pose.dtype) + 1) * dt
+    u = xp.clip((t - config.close_time) / config.lift_time, 0.0, 1.0)
+    h, tl = config.lift_height, config.lift_time
+    s = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+    ds = 30 * u ** 2 * (1 - u) ** 2 / tl
+    dds = 60 * u * (1 - u) * (1 - 2 * u) / tl ** 2
+    z_ctrl = h * s + (kv[2] / kp[2]) * h * ds + (mount_mass[2] / kp[2]) * h * dds  # (T,)
+    ctrl_mount = xp.broadcast_to(pose[:, None, :], (pose.shape[0], num, 6))
+    offset = xp.zeros((num, 6), pose.dtype)
+    if xp is np:
+        offset[:, 2] = z_ctrl
+    else:
+        offset = offset.at[:, 2].set(z_ctrl)
+    grip = xp.broadcast_to(xp.clip(gap, 0.0, MAX_OPENING)[:, None, None], (pose.shape[0], num, 1))
+    return xp.concatenate([ctrl_mount + offset[None], grip], axis=-1)
+
+
+def start_qpos(pose, brick_qpos, xp=np):
+    """(N, 15) initial qpos: mount at the pose, fingers open, brick settled."""
+    n = pose.shape[0]
+    fingers = xp.full((n, 2), _OPEN_Q, pose.dtype)
+    brick = xp.broadcast_to(xp.asarray(brick_qpos, pose.dtype)[None], (n, 7))
+    return xp.concatenate([pose, fingers, brick], axis=-1)
+
+
+def mount_pose(x, xp=np):
+    """(N, 7) actions -> ((N, 6) mount targets in joint order (px, py, pz, yaw, pitch, roll),
+    (N,) gap)."""
+    return xp.stack([x[:, 0], x[:, 1], x[:, 2], x[:, 5], x[:, 4], x[:, 3]], axis=-1), x[:, 6]
+
+
+#: Where a start-penetrating attempt's hand is parked instead (0.3 m above the brick).
+PARKED_POSE = np.array([0.6, 0.0, 0.3, 0.0, 0.0, 0.0], np.float64)
+
+
+def grasp_reward(position, success, config: GraspConfig, xp=np):
+    """r = s + r_l (thesis §5.3).
+
+    s = log(success_high) if success else log(success_low);
+    r_l = log N(d; l, v) = -(d - l)^2 / (2 v) - log(2 pi v) / 2, d = |mu_g - mu_t|, mu_g the
+    TCP (action's position), mu_t the brick's rest centre ``BRICK_CENTRE``.
+
+    Args:
+      position: (N, 3) TCP.  success: (N,) bool.
+    Returns:
+      (N,) reward.
+    """
+    centre = xp.asarray(BRICK_CENTRE, position.dtype)
+    dist = xp.sqrt(xp.sum((position - centre) ** 2, axis=-1))
+    s = xp.where(success, math.log(config.success_high), math.log(config.success_low))
+    r_l = -(dist - config.reward_l) ** 2 / (2 * config.reward_v) \
+        - 0.5 * math.log(2 * math.pi * config.reward_v)
+    return (s + r_l).astype(position.dtype)
+
+
+def expand_grasp3_np(x3, config: GraspConfig = GraspConfig(), xp=np):
+    """(N, 3) (px, py, yaw) -> (N, 7) with the fixed grasp3 pz, roll, pitch and gap."""
+    n = x3.shape[0]
+    fixed = lambda v: xp.full((n,), v, x3.dtype)  # noqa: E731
+    return xp.stack([x3[:, 0], x3[:, 1], fixed(config.grasp3_pz), fixed(config.grasp3_roll),
+                     fixed(config.grasp3_pitch), x3[:, 2], fixed(config.grasp3_gap)], axis=-1)
+
+
+def near_brick_actions(rng: np.random.Generator, n: int, radius: float = 0.01,
+                       tilt: float = 0.3) -> np.ndarray:
+    """Random actions near the brick (issue 7's agreement set), float32 (n, 7).
+
+    TCP uniform in the ball of ``radius`` around ``BRICK_CENTRE``; roll and pitch uniform in
+    [-tilt, tilt]; yaw uniform in [-pi, pi]; gap uniform in [0, MAX_OPENING].
+    """
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    r = radius * rng.uniform(size=(n, 1)) ** (1 / 3)
+    pos = BRICK_CENTRE + r * direction
+    rp = rng.uniform(-tilt, tilt, size=(n, 2))
+    yaw = rng.uniform(-np.pi, np.pi, size=(n, 1))
+    gap = rng.uniform(0.0, MAX_OPENING, size=(n, 1))
+    return np.concatenate([pos, rp, yaw, gap], axis=1).astype(np.float32)

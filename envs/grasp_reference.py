@@ -1,0 +1,152 @@
+"""Plain-MuJoCo (C, float64) reference of the grasp attempt (METHOD.md §5).
+
+The same attempt as the MJX rollout of ``envs/grasp.py``, built from the same pieces of
+``envs/grasp_model.py`` (models, guards, start test, control schedule, success test, reward):
+``mujoco.rollout`` steps all attempts open loop on a thread pool, the start-penetration and
+end-contact tests call ``mj_fwdPosition`` on the check model.  This is the yardstick for MJX
+(docs/grasp.md, benchmarks/grasp_sim.md) and the "plain MuJoCo on all cores" of the benchmark.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import time
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from envs import grasp_model as gm
+
+__all__ = ["reference_rollout", "check_contacts", "ReferenceRunner"]
+
+_STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def check_contacts(check: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray):
+    """Distances of the check pairs in configuration ``qpos`` (plain MuJoCo).
+
+    Returns:
+      (min_dist_left_brick, min_dist_right_brick, min_dist_any): the smallest signed distance
+      of a left- / right-finger contact with the brick (body or studs), and of any check
+      contact (hands with brick or floor).  +inf where no contact lies within the margin.
+    """
+    data.qpos[:] = qpos
+    data.qvel[:] = 0.0
+    mujoco.mj_fwdPosition(check, data)
+    left = right = anything = np.inf
+    g_left = check.geom("finger_left").id
+    g_right = check.geom("finger_right").id
+    brick = {check.geom("brick_body").id, check.geom("brick_studs").id}
+    for i in range(data.ncon):
+        con = data.contact[i]
+        geoms = {int(con.geom1), int(con.geom2)}
+        dist = float(con.dist)
+        anything = min(anything, dist)
+        if geoms & brick:
+            if g_left in geoms:
+                left = min(left, dist)
+            if g_right in geoms:
+                right = min(right, dist)
+    return left, right, anything
+
+
+class ReferenceRunner:
+    """Reusable thread pool and per-thread MjData for repeated reference rollouts."""
+
+    def __init__(self, config: gm.GraspConfig = gm.GraspConfig(), nthread: int | None = None):
+        self.config = config
+        self.models = gm.build_models(config)
+        # a private copy whose only change: an unstable state stays non-finite (and is
+        # flagged) instead of MuJoCo's automatic reset to qpos0
+        self.sim = copy.copy(self.models.sim)
+        self.sim.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        self.nthread = nthread or os.cpu_count() or 1
+        self.datas = [mujoco.MjData(self.sim) for _ in range(self.nthread)]
+        self.check_data = mujoco.MjData(self.models.check)
+        self.pool = mj_rollout.Rollout(nthread=self.nthread)
+        self.last_rollout_seconds = 0.0
+
+    def close(self):
+        self.pool.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def prepare(self, x: np.ndarray):
+        """Guards, start test and the rollout's inputs for actions ``x`` (N, 7)."""
+        cfg, models = self.config, self.models
+        x = np.asarray(x, np.float32).astype(np.float64)
+        if x.ndim != 2 or x.shape[1] != 7:
+            raise ValueError(f"actions must have shape (N, 7), got {x.shape}")
+        x_safe, finite_in = gm.sanitize_actions(x, gm.GRASP7_LOW.astype(np.float64),
+                                                gm.GRASP7_HIGH.astype(np.float64))
+        pose, gap = gm.mount_pose(x_safe)
+        qpos0 = gm.start_qpos(pose, models.brick_qpos)
+        pen = np.zeros(len(x), bool)
+        for i in range(len(x)):
+            pen[i] = check_contacts(models.check, self.check_data, qpos0[i])[2] < \
+                -cfg.penetration_tol
+        pose = np.where(pen[:, None], gm.PARKED_POSE[None], pose)
+        qpos0 = gm.start_qpos(pose, models.brick_qpos)
+        ctrl = gm.control_schedule(pose, gap, cfg, models.kp, models.kv, models.mount_mass)
+        data = self.datas[0]
+        size = mujoco.mj_stateSize(models.sim, _STATE_SPEC)
+        state0 = np.zeros((len(x), size))
+        for i in range(len(x)):
+            mujoco.mj_resetData(models.sim, data)
+            data.qpos[:] = qpos0[i]
+            mujoco.mj_getState(models.sim, data, state0[i], _STATE_SPEC)
+        return x_safe, finite_in, pen, state0, np.ascontiguousarray(ctrl)
+
+    def simulate(self, state0: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+        """All steps of all attempts through ``mujoco.rollout``; returns the final states."""
+        start = time.perf_counter()
+        states, _ = self.pool.rollout(self.sim, self.datas, state0, ctrl)
+        self.last_rollout_seconds = time.perf_counter() - start
+        return states[:, -1]
+
+    def outcomes(self, x_safe, finite_in, pen, final_state):
+        """Success test and reward from the final states (plain MuJoCo, float64)."""
+        cfg, models = self.config, self.models
+        nq = models.sim.nq
+        qpos = final_state[:, 1:1 + nq]
+        qvel = final_state[:, 1 + nq:1 + nq + models.sim.nv]
+        finite_state = np.all(np.isfinite(qpos), axis=1) & np.all(np.isfinite(qvel), axis=1)
+        n = len(x_safe)
+        left = np.zeros(n, bool)
+        right = np.zeros(n, bool)
+        for i in range(n):
+            if finite_state[i]:
+                dl, dr, _ = check_contacts(models.check, self.check_data, qpos[i])
+                left[i] = dl < cfg.contact_tol
+                right[i] = dr < cfg.contact_tol
+        lift = np.where(finite_state, qpos[:, 10] - models.brick_qpos[2], 0.0)
+        nonfinite = ~(finite_state & finite_in)
+        success = (lift >= cfg.success_lift) & left & right & ~pen & ~nonfinite
+        reward = gm.grasp_reward(x_safe[:, :3], success, cfg)
+        info = {"lift": lift, "contact_left": left & ~pen, "contact_right": right & ~pen,
+                "start_penetration": pen, "nonfinite": nonfinite,
+                "brick_pos": np.where(finite_state[:, None], qpos[:, 8:11], 0.0)}
+        return reward, success, info
+
+    def __call__(self, x: np.ndarray):
+        x_safe, finite_in, pen, state0, ctrl = self.prepare(x)
+        final = self.simulate(state0, ctrl)
+        return self.outcomes(x_safe, finite_in, pen, final)
+
+
+def reference_rollout(x: np.ndarray, config: gm.GraspConfig = gm.GraspConfig(),
+                      nthread: int | None = None):
+    """The grasp attempts of ``x`` (N, 7) in plain MuJoCo on ``nthread`` threads (all cores).
+
+    Returns the same outcomes as the MJX rollout, in float64 numpy:
+      (reward (N,), success (N,) bool, info dict of (N,) arrays: lift, contact_left,
+      contact_right, start_penetration, nonfinite; brick_pos (N, 3)).
+    """
+    with ReferenceRunner(config, nthread) as runner:
+        return runner(x)
