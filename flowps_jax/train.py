@@ -1,0 +1,478 @@
+"""Algorithm 1 of the thesis (§4.5) as pure, jittable, vmappable functions.
+
+One epoch (METHOD.md §3), with N = ``TrainConfig.batch_size`` and I inner steps:
+
+1. draw x_1..N ~ p(·; θ) and evaluate r_i = r(x_i) — the only access to the target;
+   non-finite rewards are replaced by the batch's lowest finite reward (or
+   ``TrainConfig.nonfinite_floor``) before anything else sees them, counted, and
+   kept out of the buffer;
+2. scale: σ = std(r), r̂ = r / max(σ, 1) (§4.3);
+3. fit the surrogate f to (x, r̂) with I Adam steps, warm-started from the last epoch
+   (``fresh_inner_samples=True``: the thesis's variant, a fresh batch of N samples —
+   and N reward evaluations — for each of the I steps);
+4. merge the epoch's evaluated samples into the buffer with the duplicate filter of
+   radius ρ(p_c) (§4.4);
+5. L(θ) = mean_n[α(t) log p(x_n) − s·f(x_n)] + β(t) Σ_j w_j (−log p(b_j)) on a fresh
+   reparameterised batch, s = max(σ, 1) if ``unscale`` else 1 (§6.1);
+6. one Adam step on θ (skipped, and counted, if the gradient is not finite).
+
+Static settings (shapes, step counts, network sizes) live in ``TrainConfig``; the
+numeric hyperparameters in ``Hyper`` are traced float32 scalars, so
+
+    states = jax.vmap(trainer.init)(keys, hypers)
+    states, metrics = jax.jit(jax.vmap(trainer.run_chunk, (0, None)), static_argnums=1)(states, 100)
+
+trains a whole grid of seeds × hyperparameters as one program. ``Hyper.inner_iters``
+makes even the number of surrogate steps a traced value: steps k >= inner_iters of
+the static maximum ``TrainConfig.inner_iters`` are no-ops, so I = 3/6/12/24 is one
+program too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple, Optional
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.typing import ArrayLike
+
+from flowps_jax.buffer import BufferState, make_buffer, pc_from_radius, radius_from_pc
+from flowps_jax.losses import policy_loss
+from flowps_jax.schedules import alpha_schedule, beta_schedule
+from flowps_jax.surrogate import ACTIVATIONS, make_surrogate, scale_rewards
+
+__all__ = [
+    "Hyper",
+    "default_hyper",
+    "check_hyper",
+    "TrainConfig",
+    "TrainState",
+    "Trainer",
+    "make_trainer",
+    "sanitize_rewards",
+]
+
+
+class Hyper(NamedTuple):
+    """Traced numeric hyperparameters (float32 scalars, or (G,) arrays for a grid).
+
+    alpha_start, alpha_end: entropy-weight ramp α(t) (thesis: 0.9 -> 0.5 or 1.0 -> 0.5).
+    decay_epochs: E_dec, length of the ramp; β(t) = 0 before it ends.
+    beta: M-projection weight after the ramp (thesis: 1).
+    p_c: kernel density level of the duplicate filter, in (0, 1/√(2π)); ρ = φ⁻¹(p_c).
+    flow_lr, surrogate_lr: Adam learning rates.
+    inner_iters: active surrogate steps per epoch, min(inner_iters, config.inner_iters);
+      the default (inf) uses all ``TrainConfig.inner_iters``.
+    """
+
+    alpha_start: jnp.ndarray
+    alpha_end: jnp.ndarray
+    decay_epochs: jnp.ndarray
+    beta: jnp.ndarray
+    p_c: jnp.ndarray
+    flow_lr: jnp.ndarray
+    surrogate_lr: jnp.ndarray
+    inner_iters: jnp.ndarray
+
+
+_HYPER_DEFAULTS = dict(
+    alpha_start=0.9,
+    alpha_end=0.5,
+    decay_epochs=4000.0,
+    beta=1.0,
+    p_c=float(pc_from_radius(0.05)),
+    flow_lr=1e-3,
+    surrogate_lr=1e-3,
+    inner_iters=float("inf"),
+)
+
+
+def check_hyper(hyper: Hyper) -> None:
+    """Raises ValueError for concrete hyperparameter values out of range.
+
+    Traced values cannot be checked here (p_c is then clipped by ``radius_from_pc``).
+    """
+    checks = {
+        "alpha_start": lambda v: v > 0,
+        "alpha_end": lambda v: v > 0,
+        "decay_epochs": lambda v: v >= 0,
+        "beta": lambda v: v >= 0,
+        "p_c": lambda v: (v > 0) & (v < 1.0 / np.sqrt(2 * np.pi)),
+        "flow_lr": lambda v: v > 0,
+        "surrogate_lr": lambda v: v > 0,
+        "inner_iters": lambda v: v >= 1,
+    }
+    for name, ok in checks.items():
+        try:
+            value = np.asarray(getattr(hyper, name))
+        except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+            continue
+        if not np.all(ok(value)) or (name != "inner_iters" and not np.all(np.isfinite(value))):
+            raise ValueError(f"hyperparameter {name} out of range: {value}")
+
+
+def default_hyper(**overrides: ArrayLike) -> Hyper:
+    """Hyper with the defaults above, fields replaced by ``overrides``.
+
+    Values are broadcast to a common shape, so ``default_hyper(beta=[0.5, 1.0])``
+    is a batch of two for ``jax.vmap``. Raises ValueError for an unknown field or an
+    out-of-range value.
+    """
+    unknown = set(overrides) - set(Hyper._fields)
+    if unknown:
+        raise ValueError(f"unknown hyperparameter(s) {sorted(unknown)}; fields: {Hyper._fields}")
+    values = {**_HYPER_DEFAULTS, **overrides}
+    arrays = jnp.broadcast_arrays(*[jnp.asarray(values[f], jnp.float32) for f in Hyper._fields])
+    hyper = Hyper(*arrays)
+    check_hyper(hyper)
+    return hyper
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Static settings of a run (Python values; changing one recompiles).
+
+    batch_size: N samples (and reward evaluations) per epoch (thesis: 2,000).
+    inner_iters: I, the maximum number of surrogate Adam steps per epoch (thesis: 12).
+    fresh_inner_samples: thesis variant, a fresh batch per inner step (I·N evaluations).
+    loss_batch_size: size of the reparameterised batch of the loss (None: batch_size).
+    buffer_size: M; buffer_prefilter: new samples entering the filter (-1: 2M, None: all);
+    buffer_method: "fixed_point" or "scan"; buffer_metric: "box" ([-1, 1]^D) or "raw".
+    surrogate_hidden, surrogate_activation: the MLP f.
+    unscale: use s·f in the loss (non-sparse targets, §6.1).
+    pretrain_steps, pretrain_batch_size, pretrain_lr: maximum-likelihood fit to the
+      uniform on the box before training (0 steps: none).
+    nonfinite_floor: value for non-finite rewards (None: the batch's lowest finite).
+    skip_nonfinite_updates: keep θ when the flow gradient is not finite.
+    flow_grad_clip: global-norm clip of the flow gradient (None: none).
+    exact_reward_gradient: baseline, not Algorithm 1: the loss uses r itself (which
+      must be differentiable) instead of f; the surrogate is not fitted.
+    """
+
+    batch_size: int = 2000
+    inner_iters: int = 12
+    fresh_inner_samples: bool = False
+    loss_batch_size: Optional[int] = None
+    buffer_size: int = 256
+    buffer_prefilter: Optional[int] = -1
+    buffer_method: str = "fixed_point"
+    buffer_metric: str = "box"
+    surrogate_hidden: tuple = (64, 64)
+    surrogate_activation: str = "silu"
+    unscale: bool = False
+    pretrain_steps: int = 0
+    pretrain_batch_size: int = 1000
+    pretrain_lr: float = 1e-3
+    nonfinite_floor: Optional[float] = None
+    skip_nonfinite_updates: bool = True
+    flow_grad_clip: Optional[float] = None
+    exact_reward_gradient: bool = False
+
+    def __post_init__(self):
+        def pos_int(name, minimum=1):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
+                raise ValueError(f"TrainConfig.{name} must be an int >= {minimum}, got {v!r}")
+
+        for name in ("batch_size", "inner_iters", "buffer_size", "pretrain_batch_size"):
+            pos_int(name)
+        pos_int("pretrain_steps", 0)
+        if self.loss_batch_size is not None:
+            pos_int("loss_batch_size")
+        if self.buffer_prefilter not in (None, -1):
+            pos_int("buffer_prefilter")
+        if self.buffer_method not in ("fixed_point", "scan"):
+            raise ValueError(f"TrainConfig.buffer_method must be 'fixed_point' or 'scan', got {self.buffer_method!r}")
+        if self.buffer_metric not in ("box", "raw"):
+            raise ValueError(f"TrainConfig.buffer_metric must be 'box' or 'raw', got {self.buffer_metric!r}")
+        hidden = tuple(self.surrogate_hidden)
+        if not all(isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 1 for h in hidden):
+            raise ValueError(f"TrainConfig.surrogate_hidden must be positive ints, got {self.surrogate_hidden!r}")
+        object.__setattr__(self, "surrogate_hidden", tuple(int(h) for h in hidden))
+        if self.surrogate_activation not in ACTIVATIONS:
+            raise ValueError(f"TrainConfig.surrogate_activation must be one of {sorted(ACTIVATIONS)}, got {self.surrogate_activation!r}")
+        if not (np.isfinite(self.pretrain_lr) and self.pretrain_lr > 0):
+            raise ValueError(f"TrainConfig.pretrain_lr must be > 0, got {self.pretrain_lr!r}")
+        if self.nonfinite_floor is not None and not np.isfinite(self.nonfinite_floor):
+            raise ValueError(f"TrainConfig.nonfinite_floor must be finite or None, got {self.nonfinite_floor!r}")
+        if self.flow_grad_clip is not None and not self.flow_grad_clip > 0:
+            raise ValueError(f"TrainConfig.flow_grad_clip must be > 0 or None, got {self.flow_grad_clip!r}")
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything a run carries from epoch to epoch (a pytree; checkpointable).
+
+    epoch: int32, epochs done; key: PRNG key that ``run_chunk`` splits per epoch.
+    reward_scale: s = max(σ, 1) of the last epoch (undoes the scaling; used by
+    ``evaluate``); num_evaluations, nonfinite_total, skipped_updates: running int32
+    counters of reward evaluations, non-finite rewards and skipped flow updates.
+    """
+
+    epoch: jnp.ndarray
+    key: jax.Array
+    flow_params: Any
+    flow_opt_state: Any
+    sur_params: Any
+    sur_opt_state: Any
+    buffer: BufferState
+    hyper: Hyper
+    reward_scale: jnp.ndarray
+    num_evaluations: jnp.ndarray
+    nonfinite_total: jnp.ndarray
+    skipped_updates: jnp.ndarray
+
+
+class Trainer(NamedTuple):
+    """Pure functions of one configured run (see module docstring).
+
+    init(key, hyper) -> TrainState
+    epoch(state, key) -> (TrainState, metrics dict of scalars)
+    run_chunk(state, num_epochs) -> (TrainState, metrics dict of (num_epochs,) arrays)
+    evaluate(state, key, num_samples) -> dict of scalars
+    """
+
+    init: Callable[[jax.Array, Hyper], TrainState]
+    epoch: Callable[[TrainState, jax.Array], tuple[TrainState, dict]]
+    run_chunk: Callable[[TrainState, int], tuple[TrainState, dict]]
+    evaluate: Callable[[TrainState, jax.Array, int], dict]
+    config: TrainConfig
+
+
+def sanitize_rewards(r: ArrayLike, floor: Optional[float] = None):
+    """Replaces non-finite rewards by the lowest finite one of the batch (or ``floor``).
+
+    Args:
+      r: (N,) raw rewards, possibly NaN/±inf.
+      floor: replacement value; None uses min over the finite entries (0 if none).
+    Returns:
+      (r_clean (N,), finite (N,) bool, count of non-finite entries, int32).
+    """
+    r = jnp.asarray(r, jnp.float32)
+    finite = jnp.isfinite(r)
+    if floor is None:
+        lowest = jnp.min(jnp.where(finite, r, jnp.inf))
+        fill = jnp.where(jnp.isfinite(lowest), lowest, 0.0)
+    else:
+        fill = jnp.asarray(floor, jnp.float32)
+    return jnp.where(finite, r, fill), finite, jnp.sum(~finite).astype(jnp.int32)
+
+
+def _global_norm(tree) -> jnp.ndarray:
+    return jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(tree)))
+
+
+def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) -> Trainer:
+    """Builds the pure functions of Algorithm 1 for ``flow`` on ``target``.
+
+    Args:
+      flow: a Flow (``flowps_jax.flows.make_flow``); its samples live in the target's
+        coordinates (give the flow ``box=(target.low, target.high)`` for splines).
+      target: an ``envs`` Target; training calls only ``target.reward``
+        (``evaluate`` also calls ``target.evaluate``).
+      config: static settings.
+
+    Raises:
+      ValueError: flow and target dimensions differ, or config is not a TrainConfig.
+    """
+    if not isinstance(config, TrainConfig):
+        raise ValueError(f"config must be a TrainConfig, got {type(config).__name__}")
+    if flow.dim != target.dim:
+        raise ValueError(f"flow.dim={flow.dim} differs from target.dim={target.dim}")
+    dim = target.dim
+    low = np.asarray(target.low, np.float32)
+    high = np.asarray(target.high, np.float32)
+    centre = (low + high) / 2.0
+    n = config.batch_size
+    n_loss = config.loss_batch_size or n
+    num_inner = config.inner_iters
+
+    box = dict(low=low, high=high) if config.buffer_metric == "box" else {}
+    buffer = make_buffer(config.buffer_size, dim, prefilter=config.buffer_prefilter, method=config.buffer_method, **box)
+    surrogate = make_surrogate(dim, hidden=config.surrogate_hidden, activation=config.surrogate_activation, low=low, high=high)
+    flow_opt = optax.scale_by_adam()
+    if config.flow_grad_clip is not None:
+        flow_opt = optax.chain(optax.clip_by_global_norm(config.flow_grad_clip), flow_opt)
+
+    def evaluate_batch(x):
+        """Rewards of a batch of policy samples: (x_safe, r_clean, ok, n_bad)."""
+        x = jax.lax.stop_gradient(x)
+        x_ok = jnp.all(jnp.isfinite(x), axis=-1)
+        x_safe = jnp.where(x_ok[:, None], x, centre)
+        r, finite, n_bad = sanitize_rewards(target.reward(x), config.nonfinite_floor)
+        return x_safe, r, finite & x_ok, n_bad
+
+    def init(key: jax.Array, hyper: Hyper) -> TrainState:
+        check_hyper(hyper)
+        hyper = Hyper(*[jnp.asarray(v, jnp.float32) for v in hyper])
+        k_flow, k_pre, k_sur, k_run = jax.random.split(key, 4)
+        flow_params = flow.init(k_flow)
+        if config.pretrain_steps > 0:
+            from flowps_jax.pretrain import pretrain_uniform
+
+            flow_params, _ = pretrain_uniform(
+                flow, flow_params, k_pre, low, high,
+                steps=config.pretrain_steps, batch_size=config.pretrain_batch_size,
+                learning_rate=config.pretrain_lr)
+        sur_params = surrogate.init(k_sur)
+        zero = jnp.array(0, jnp.int32)
+        return TrainState(
+            epoch=zero, key=k_run,
+            flow_params=flow_params, flow_opt_state=flow_opt.init(flow_params),
+            sur_params=sur_params, sur_opt_state=surrogate.opt_init(sur_params),
+            buffer=buffer.init(), hyper=hyper,
+            reward_scale=jnp.array(1.0, jnp.float32),
+            num_evaluations=zero, nonfinite_total=zero, skipped_updates=zero)
+
+    def fit_step_inputs(state: TrainState, key: jax.Array):
+        """Steps 1-3: sample, evaluate, scale, fit. Returns the pieces later steps need."""
+        hyper = state.hyper
+        active = jnp.minimum(hyper.inner_iters, float(num_inner))
+        if not config.fresh_inner_samples:
+            x, _ = flow.sample_and_log_prob(state.flow_params, key, n)
+            x, r, ok, n_bad = evaluate_batch(x)
+            r_hat, sigma, scale = scale_rewards(r)
+            w = ok.astype(jnp.float32)
+            mse_before = surrogate.mse(state.sur_params, x, r_hat, w)
+            if config.exact_reward_gradient:
+                sur_params, sur_opt = state.sur_params, state.sur_opt_state
+            else:
+                sur_params, sur_opt, _ = surrogate.fit(
+                    state.sur_params, state.sur_opt_state, x, r_hat, num_inner,
+                    hyper.surrogate_lr, active_steps=active, weights=w)
+            mse_after = surrogate.mse(sur_params, x, r_hat, w)
+            return dict(x=x, r=r, ok=ok, n_bad=n_bad, sigma=sigma, scale=scale,
+                        mse_before=mse_before, mse_after=mse_after, sur_params=sur_params,
+                        sur_opt=sur_opt, evals=jnp.array(n, jnp.int32))
+
+        # Thesis variant: each inner step draws and evaluates a fresh batch.
+        def body(carry, inputs):
+            sp, so, sigma, scale, mse_b, mse_a = carry
+            k, step_key = inputs
+            on = k < active
+            x, _ = flow.sample_and_log_prob(state.flow_params, step_key, n)
+            x, r, ok, n_bad = evaluate_batch(x)
+            r_hat, sig, sc = scale_rewards(r)
+            w = ok.astype(jnp.float32)
+            if config.exact_reward_gradient:
+                sp_new, so_new, loss = sp, so, surrogate.mse(sp, x, r_hat, w)
+            else:
+                sp_new, so_new, loss = surrogate.step(sp, so, x, r_hat, hyper.surrogate_lr, w)
+            sp, so = jax.tree.map(lambda a, b: jnp.where(on, a, b), (sp_new, so_new), (sp, so))
+            mse_after = surrogate.mse(sp, x, r_hat, w)
+            pick = lambda new, old: jnp.where(on, new, old)
+            carry = (sp, so, pick(sig, sigma), pick(sc, scale),
+                     jnp.where(k == 0, loss, mse_b), pick(mse_after, mse_a))
+            return carry, (x, r, ok & on, jnp.where(on, n_bad, 0))
+
+        keys = jax.random.split(key, num_inner)
+        init = (state.sur_params, state.sur_opt_state, jnp.float32(0), jnp.float32(1),
+                jnp.float32(0), jnp.float32(0))
+        (sp, so, sigma, scale, mse_b, mse_a), (xs, rs, oks, bads) = jax.lax.scan(
+            body, init, (jnp.arange(num_inner), keys))
+        n_active = jnp.sum(jnp.arange(num_inner) < active).astype(jnp.int32)
+        return dict(x=xs.reshape(-1, dim), r=rs.reshape(-1), ok=oks.reshape(-1),
+                    n_bad=jnp.sum(bads), sigma=sigma, scale=scale, mse_before=mse_b,
+                    mse_after=mse_a, sur_params=sp, sur_opt=so, evals=n_active * n)
+
+    def epoch(state: TrainState, key: jax.Array):
+        hyper = state.hyper
+        k_fit, k_loss = jax.random.split(key)
+        alpha = alpha_schedule(state.epoch, hyper.alpha_start, hyper.alpha_end, hyper.decay_epochs)
+        beta = beta_schedule(state.epoch, hyper.beta, hyper.decay_epochs)
+
+        fit = fit_step_inputs(state, k_fit)
+        new_buffer = buffer.add(state.buffer, fit["x"], fit["r"], radius_from_pc(hyper.p_c), fit["ok"])
+
+        sur_params = jax.lax.stop_gradient(fit["sur_params"])
+        loss_scale = fit["scale"] if config.unscale else jnp.float32(1.0)
+        if config.exact_reward_gradient:
+            reward_fn = target.reward
+        else:
+            reward_fn = lambda x: loss_scale * surrogate.apply(sur_params, x)
+
+        def loss_fn(params):
+            return policy_loss(
+                params, k_loss, flow=flow, reward_fn=reward_fn, num_samples=n_loss,
+                alpha=alpha, beta=beta, buffer_x=new_buffer.x, buffer_r=new_buffer.r,
+                buffer_valid=new_buffer.valid)
+
+        (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.flow_params)
+        grad_norm = _global_norm(grads)
+        finite = jnp.isfinite(grad_norm) & jnp.isfinite(parts.loss)
+        updates, opt_state = flow_opt.update(grads, state.flow_opt_state, state.flow_params)
+        lr = hyper.flow_lr
+        params = jax.tree.map(lambda p, u: p - lr * u, state.flow_params, updates)
+        skip = ~finite if config.skip_nonfinite_updates else jnp.array(False)
+        params, opt_state = jax.tree.map(
+            lambda new, old: jnp.where(skip, old, new),
+            (params, opt_state), (state.flow_params, state.flow_opt_state))
+
+        r_valid = jnp.where(fit["ok"], fit["r"], -jnp.inf)
+        n_ok = jnp.maximum(jnp.sum(fit["ok"]), 1)
+        metrics = dict(
+            epoch=state.epoch,
+            alpha=alpha,
+            beta=beta,
+            reward_mean=jnp.sum(jnp.where(fit["ok"], fit["r"], 0.0)) / n_ok,
+            reward_max=jnp.max(r_valid),
+            sigma=fit["sigma"],
+            surrogate_mse_before=fit["mse_before"],
+            surrogate_mse=fit["mse_after"],
+            buffer_fill=jnp.sum(new_buffer.valid).astype(jnp.int32),
+            buffer_reward_max=jnp.max(jnp.where(new_buffer.valid, new_buffer.r, -jnp.inf)),
+            loss=parts.loss,
+            i_projection=parts.i_projection,
+            m_projection=parts.m_projection,
+            entropy=parts.entropy,
+            grad_norm=grad_norm,
+            nonfinite_count=fit["n_bad"],
+            update_skipped=skip.astype(jnp.int32),
+        )
+        new_state = state.replace(
+            epoch=state.epoch + 1,
+            flow_params=params, flow_opt_state=opt_state,
+            sur_params=fit["sur_params"], sur_opt_state=fit["sur_opt"],
+            buffer=new_buffer, reward_scale=fit["scale"],
+            num_evaluations=state.num_evaluations + fit["evals"],
+            nonfinite_total=state.nonfinite_total + fit["n_bad"],
+            skipped_updates=state.skipped_updates + skip.astype(jnp.int32))
+        return new_state, metrics
+
+    def run_chunk(state: TrainState, num_epochs: int):
+        def body(s, _):
+            key, sub = jax.random.split(s.key)
+            return epoch(s.replace(key=key), sub)
+
+        return jax.lax.scan(body, state, None, length=num_epochs)
+
+    def evaluate(state: TrainState, key: jax.Array, num_samples: int) -> dict:
+        """Yardsticks of the current policy on ``num_samples`` fresh samples (static).
+
+        target.evaluate's dict (against q̃^(1/α_end)) plus: entropy = −mean log p,
+        reward_mean (non-finite rewards replaced as in training), surrogate_mse of
+        f against r / reward_scale on these samples, buffer_fill, alpha, beta, epoch.
+        """
+        k_x, k_eval = jax.random.split(key)
+        params = state.flow_params
+        x, log_p = flow.sample_and_log_prob(params, k_x, num_samples)
+        out = dict(target.evaluate(k_eval, x, lambda y: flow.log_prob(params, y), state.hyper.alpha_end))
+        x_safe, r, ok, n_bad = evaluate_batch(x)
+        w = ok.astype(jnp.float32)
+        out.update(
+            entropy=-jnp.mean(log_p),
+            reward_mean=jnp.sum(w * r) / jnp.maximum(jnp.sum(w), 1.0),
+            nonfinite_count=n_bad,
+            surrogate_mse=surrogate.mse(state.sur_params, x_safe, r / state.reward_scale, w),
+            buffer_fill=jnp.sum(state.buffer.valid).astype(jnp.int32),
+            alpha=alpha_schedule(state.epoch, state.hyper.alpha_start, state.hyper.alpha_end, state.hyper.decay_epochs),
+            beta=beta_schedule(state.epoch, state.hyper.beta, state.hyper.decay_epochs),
+            epoch=state.epoch,
+        )
+        return out
+
+    return Trainer(init=init, epoch=epoch, run_chunk=run_chunk, evaluate=evaluate, config=config)

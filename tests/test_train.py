@@ -1,0 +1,218 @@
+"""Algorithm 1 as pure functions: schedules, surrogate fit, one epoch, runs, grids."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from flowps_jax.flows import make_flow
+from flowps_jax.schedules import alpha_schedule, beta_schedule
+from flowps_jax.surrogate import make_surrogate, scale_rewards
+from flowps_jax.train import (
+    Hyper,
+    TrainConfig,
+    default_hyper,
+    make_trainer,
+    sanitize_rewards,
+)
+
+# ----------------------------------------------------------------------------- pieces
+
+
+def test_schedules_against_closed_form():
+    epochs = jnp.arange(0, 12)
+    a = jax.jit(jax.vmap(alpha_schedule, (0, None, None, None)))(epochs, 0.9, 0.5, 8.0)
+    ref = 0.9 + (0.5 - 0.9) * np.minimum(np.arange(12) / 8.0, 1.0)
+    np.testing.assert_allclose(a, ref, rtol=1e-6)
+    b = jax.jit(jax.vmap(beta_schedule, (0, None, None)))(epochs, 2.0, 8.0)
+    np.testing.assert_array_equal(b, np.where(np.arange(12) < 8, 0.0, 2.0))
+    # no decay: alpha_end and beta at once; traced decay lengths vmap
+    np.testing.assert_allclose(jax.jit(alpha_schedule)(0, 1.0, 0.5, 0.0), 0.5)
+    np.testing.assert_allclose(jax.jit(beta_schedule)(0, 1.0, 0.0), 1.0)
+    grid = jax.jit(jax.vmap(alpha_schedule, (None, None, None, 0)))(4, 1.0, 0.5, jnp.array([4.0, 8.0, 16.0]))
+    np.testing.assert_allclose(grid, [0.5, 0.75, 0.875], rtol=1e-6)
+
+
+def test_scale_rewards_rule():
+    r = jnp.array([0.0, 10.0, -10.0, 4.0])
+    r_hat, sigma, scale = jax.jit(scale_rewards)(r)
+    sd = np.std(np.asarray(r, np.float64))
+    np.testing.assert_allclose(sigma, sd, rtol=1e-6)
+    np.testing.assert_allclose(r_hat, np.asarray(r) / sd, rtol=1e-6)
+    small = jnp.array([0.1, -0.2, 0.3])
+    r_hat, sigma, scale = jax.jit(scale_rewards)(small)
+    np.testing.assert_allclose(r_hat, small)  # sigma <= 1: unchanged
+    assert float(scale) == 1.0
+
+
+def test_surrogate_fit_matches_manual_adam_and_reduces_error():
+    sur = make_surrogate(2, hidden=(16,), low=[-2.0, -2.0], high=[2.0, 2.0])
+    params = sur.init(jax.random.key(0))
+    opt = sur.opt_init(params)
+    x = jax.random.uniform(jax.random.key(1), (128, 2), minval=-2.0, maxval=2.0)
+    y = jnp.sin(x[:, 0]) + x[:, 1] ** 2
+    fit = jax.jit(lambda p, o, lr, active: sur.fit(p, o, x, y, 40, lr, active_steps=active))
+    p1, o1, losses = fit(params, opt, 3e-2, 40.0)
+    assert float(sur.mse(p1, x, y)) < 0.5 * float(losses[0])
+    # masked steps: active_steps = 3 equals 3 plain steps
+    p3, _, _ = fit(params, opt, 3e-2, 3.0)
+    step = jax.jit(sur.step)
+    q, s = params, opt
+    for _ in range(3):
+        q, s, _ = step(q, s, x, y, 3e-2)
+    for a, b in zip(jax.tree.leaves(p3), jax.tree.leaves(q)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    # inputs are box-normalised: f(x) depends on x only through 2(x-low)/(high-low)-1
+    z = sur.apply(params, jnp.array([[2.0, -2.0]]))
+    net = make_surrogate(2, hidden=(16,))
+    np.testing.assert_allclose(net.apply(params, jnp.array([[1.0, -1.0]])), z, rtol=1e-6)
+
+
+def test_sanitize_rewards():
+    r = jnp.array([1.0, jnp.nan, -3.0, jnp.inf, -jnp.inf, 2.0])
+    clean, finite, count = jax.jit(sanitize_rewards)(r)
+    np.testing.assert_array_equal(clean, [1.0, -3.0, -3.0, -3.0, -3.0, 2.0])
+    np.testing.assert_array_equal(finite, [True, False, True, False, False, True])
+    assert int(count) == 3
+    clean, _, _ = jax.jit(lambda r: sanitize_rewards(r, -100.0))(r)
+    np.testing.assert_array_equal(clean, [1.0, -100.0, -3.0, -100.0, -100.0, 2.0])
+    clean, _, count = jax.jit(sanitize_rewards)(jnp.full(3, jnp.nan))
+    np.testing.assert_array_equal(clean, np.zeros(3))
+    assert int(count) == 3
+
+
+def test_config_and_hyper_validation():
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(batch_size=0)
+    with pytest.raises(ValueError, match="inner_iters"):
+        TrainConfig(inner_iters=1.5)
+    with pytest.raises(ValueError, match="buffer_method"):
+        TrainConfig(buffer_method="heap")
+    with pytest.raises(ValueError, match="surrogate_hidden"):
+        TrainConfig(surrogate_hidden=(64, 0))
+    with pytest.raises(ValueError, match="nonfinite_floor"):
+        TrainConfig(nonfinite_floor=float("nan"))
+    with pytest.raises(ValueError, match="p_c"):
+        default_hyper(p_c=0.45)
+    with pytest.raises(ValueError, match="flow_lr"):
+        default_hyper(flow_lr=[1e-3, -1.0])
+    with pytest.raises(ValueError, match="unknown"):
+        default_hyper(gamma=1.0)
+    h = default_hyper(beta=[0.5, 1.0, 10.0])
+    assert all(np.shape(v) == (3,) for v in h)
+    target = envs.make_target("gmm")
+    with pytest.raises(ValueError, match="dim"):
+        make_trainer(make_flow("affine", 3, num_layers=2), target, TrainConfig())
+
+
+# ------------------------------------------------------------------- whole epochs/runs
+
+_CFG = TrainConfig(batch_size=256, inner_iters=6, buffer_size=64, loss_batch_size=256)
+_HYPER = dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=100.0, flow_lr=1e-2, surrogate_lr=1e-2)
+_CHUNK = 4
+
+
+def _small_flow(target, kind="affine", hidden=16):
+    return make_flow(kind, target.dim, num_layers=2, hidden=hidden, depth=1, box=(target.low, target.high))
+
+
+@pytest.fixture(scope="module")
+def gmm_run():
+    target = envs.make_target("gmm")
+    trainer = make_trainer(_small_flow(target), target, _CFG)
+    run = jax.jit(trainer.run_chunk, static_argnums=1)
+    init = jax.jit(trainer.init)  # one compile instead of many eager kernels
+    return target, trainer, run, init
+
+
+def _finite_tree(tree):
+    return all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(tree) if jnp.issubdtype(a.dtype, jnp.floating))
+
+
+def test_one_epoch_under_jit_with_nonfinite_rewards():
+    """Shapes, finiteness; a reward that is NaN/-inf on part of the box never reaches a gradient."""
+    gmm = envs.make_target("gmm")
+
+    def broken_reward(x):
+        r = gmm.reward(x)
+        r = jnp.where(x[:, 0] > 1.0, jnp.nan, r)
+        return jnp.where(x[:, 1] < -1.5, -jnp.inf, r)
+
+    target = dataclasses.replace(gmm, reward=broken_reward)
+    trainer = make_trainer(_small_flow(target, "quadratic_spline", 8), target, _CFG)
+    state = trainer.init(jax.random.key(0), default_hyper(**{**_HYPER, "decay_epochs": 0.0}))
+    epoch = jax.jit(trainer.epoch)
+    state1, metrics = epoch(state, jax.random.key(1))
+    state2, metrics2 = epoch(state1, jax.random.key(2))
+    for m in (metrics, metrics2):
+        assert all(np.shape(v) == () for v in m.values())
+        assert all(bool(jnp.isfinite(v)) for v in m.values()), m
+        assert int(m["nonfinite_count"]) > 0
+        assert int(m["update_skipped"]) == 0
+        assert float(m["beta"]) == 1.0 and float(m["m_projection"]) != 0.0
+    assert int(state2.epoch) == 2
+    assert int(state2.nonfinite_total) == int(metrics["nonfinite_count"]) + int(metrics2["nonfinite_count"])
+    assert int(state2.num_evaluations) == 2 * _CFG.batch_size
+    assert _finite_tree(state2.flow_params) and _finite_tree(state2.sur_params)
+    assert jax.tree.structure(state2) == jax.tree.structure(state)
+    for a, b in zip(jax.tree.leaves(state2), jax.tree.leaves(state)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+    # samples with non-finite rewards never enter the buffer
+    bx = np.asarray(state2.buffer.x)[np.asarray(state2.buffer.valid)]
+    assert len(bx) > 0 and np.all(bx[:, 0] <= 1.0) and np.all(bx[:, 1] >= -1.5)
+    # the parameters moved
+    moved = [float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(state2.flow_params), jax.tree.leaves(state.flow_params))]
+    assert max(moved) > 0
+
+
+def test_short_gmm_run_coverage_rises(gmm_run):
+    target, trainer, run, init = gmm_run
+    evaluate = jax.jit(trainer.evaluate, static_argnums=2)
+    state = init(jax.random.key(0), default_hyper(**_HYPER))
+    before = evaluate(state, jax.random.key(7), 2000)
+    # 152 epochs in chunks (the same compiled chunk serves the grid test)
+    for _ in range(38):
+        state, metrics = run(state, _CHUNK)
+    after = evaluate(state, jax.random.key(7), 2000)
+    assert int(state.epoch) == 38 * _CHUNK
+    assert metrics["reward_mean"].shape == (_CHUNK,)
+    assert float(before["coverage"]) == 0.0 and float(before["precision"]) < 0.02
+    # (a uniform policy on the box would have precision 0.034 against q~^2)
+    assert float(after["coverage"]) >= 0.5
+    assert float(after["precision"]) > 0.04
+    assert float(after["reward_mean"]) > float(before["reward_mean"]) + 10.0
+    assert int(after["buffer_fill"]) == _CFG.buffer_size
+    assert float(after["surrogate_mse"]) < 1.0
+    for key in ("entropy", "reward_mean", "mmd2", "forward_kl", "emc", "alpha", "beta"):
+        assert bool(jnp.isfinite(after[key])), key
+
+
+def _with_raw_key(state):
+    return state.replace(key=jax.random.key_data(state.key))
+
+
+def test_vmapped_grid_equals_one_by_one(gmm_run):
+    _, trainer, run, init = gmm_run
+    seeds = jnp.array([3, 4])
+    betas = jnp.array([0.5, 5.0])
+    keys = jnp.repeat(jax.vmap(jax.random.key)(seeds), 2)  # seed-major grid
+    hypers = default_hyper(**{**_HYPER, "decay_epochs": 2.0, "beta": jnp.tile(betas, 2), "p_c": jnp.array([0.39, 0.3, 0.39, 0.3])})
+    states = jax.jit(jax.vmap(trainer.init))(keys, hypers)
+    grid_run = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)), static_argnums=1)
+    states, metrics = grid_run(states, _CHUNK)
+    for g in range(4):
+        hyper = Hyper(*[v[g] for v in hypers])
+        single, single_metrics = run(init(keys[g], hyper), _CHUNK)
+        grid_leaves = [a[g] for a in jax.tree.leaves(_with_raw_key(states))]
+        one_leaves = jax.tree.leaves(_with_raw_key(single))
+        for a, b in zip(grid_leaves, one_leaves):
+            np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6)
+        for k in single_metrics:
+            np.testing.assert_allclose(metrics[k][g], single_metrics[k], rtol=2e-5, atol=2e-6, err_msg=k)
+    # the grid really differs along both axes (affine flows: no spline-bin lookups, whose
+    # round-off can flip a sample into the next bin and change a gradient by a whole term)
+    assert float(jnp.abs(metrics["m_projection"][0] - metrics["m_projection"][2]).max()) > 0
+    assert float(jnp.abs(metrics["loss"][0, -1] - metrics["loss"][1, -1])) > 0
