@@ -44,7 +44,6 @@ import numpy as np
 
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
-from flowps_jax import plotting
 
 __all__ = ["load_run", "success_fn", "importance_ranking", "retry_success", "sample", "main"]
 
@@ -155,6 +154,8 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         raise configs.ConfigError("--render needs --top_k")
     if not (np.isfinite(retry_noise) and retry_noise >= 0):
         raise configs.ConfigError(f"--retry_noise must be >= 0, got {retry_noise!r}")
+    from flowps_jax import plotting  # matplotlib only once there is something to draw
+
     cfg, built, state = load_run(workdir)
     target, flow = built.target, built.flow
     if render and target.name not in ("grasp3", "grasp7"):
@@ -208,7 +209,8 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
     tmp = out + ".tmp.npz"
     np.savez(tmp, **arrays)
     os.replace(tmp, out)
-    plotting.plot_policy(target, lambda y: np.asarray(flow.log_prob(params, jnp.asarray(y))), x_np,
+    log_p_fn = jax.jit(flow.log_prob)
+    plotting.plot_policy(target, lambda y: np.asarray(log_p_fn(params, jnp.asarray(y))), x_np,
                          os.path.join(out_dir, "samples.png"), alpha=float(cfg.alpha_end),
                          policy_reward=arrays.get("reward"), suptitle=f"{workdir}: {num_samples} samples")
     if render:
@@ -219,6 +221,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
 
 def _render(target, x_top: np.ndarray, arrays: dict, out_dir: str) -> str:
     from envs.grasp import render_attempt
+    from flowps_jax import plotting
 
     to7 = target.info["to_grasp7"]
     config = target.info["config"]

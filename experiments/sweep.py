@@ -155,11 +155,12 @@ def _open_sweep(workdir, record, runner, keys, hypers, keep):
 def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
           axes: Mapping[str, Sequence[float]] | None = None, zipped: Sequence[Mapping[str, float]] | None = None,
           devices: Sequence[jax.Device] | None = None, figures: bool = True, progress: bool = True,
-          log: Callable[[str], None] = print) -> list[dict]:
+          log: Callable[[str], None] = print, return_states: bool = False):
     """Trains the grid seeds x axes (x zipped) over ``cfg`` and returns one row per configuration.
 
     Each row holds the configuration's label (seed and swept values) and its final
-    yardsticks. Raises ConfigError for a bad grid or configuration and
+    yardsticks; with ``return_states`` the result is (rows, final stacked states
+    without the padding). Raises ConfigError for a bad grid or configuration and
     ConfigMismatchError / CheckpointError for a bad work directory.
     """
     from tqdm import tqdm
@@ -221,6 +222,8 @@ def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
     log(f"{workdir}: {grid.size} configurations, {epoch} epochs in {wall:.1f} s; results.md:")
     with open(os.path.join(workdir, "results.md")) as fh:
         log(fh.read().rstrip())
+    if return_states:
+        return rows, jax.tree.map(lambda x: x[:n], jax.device_get(states))
     return rows
 
 
@@ -228,8 +231,9 @@ def _figures(workdir, cfg, built, states, grid, n) -> None:
     flow = built.flow
     sample = jax.jit(flow.sample_and_log_prob, static_argnums=2)
     log_prob = jax.jit(flow.log_prob)
+    host = jax.device_get(states)  # numpy leaves: per-configuration slices compile nothing
     for g in range(n):
-        state = jax.device_get(sweep_lib.take(states, g))
+        state = jax.tree.map(lambda x: x[g], host)
         params = state.flow_params
         x, _ = sample(params, jax.random.fold_in(state.key, 2), cfg.plot_samples)
         label = ", ".join(f"{k}={v:g}" for k, v in grid.labels[g].items())

@@ -35,7 +35,6 @@ import numpy as np
 
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
-from flowps_jax import plotting
 
 __all__ = ["train", "default_workdir", "read_jsonl", "main"]
 
@@ -133,6 +132,7 @@ def _chunk_sizes(start: int, total: int, chunk: int, every: int):
 
 def finish(workdir: str, cfg: configs.RunConfig, built: configs.Built, state, *, wall_s: float | None = None) -> dict:
     """Final yardsticks (metrics.json) and figures (policy.png, curves.png) of a state."""
+    from flowps_jax import plotting  # matplotlib only when a figure is drawn
     trainer, flow, target = built.trainer, built.flow, built.target
     eval_key = jax.random.fold_in(state.key, 1)
     plot_key = jax.random.fold_in(state.key, 2)
@@ -145,9 +145,9 @@ def finish(workdir: str, cfg: configs.RunConfig, built: configs.Built, state, *,
 
     params = state.flow_params
     x, _ = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, plot_key, cfg.plot_samples)
-    log_p = jax.jit(lambda y: flow.log_prob(params, y))
+    log_p = jax.jit(flow.log_prob)
     alpha = float(cfg.alpha_end)
-    plotting.plot_policy(target, lambda y: np.asarray(log_p(jnp.asarray(y))), np.asarray(x),
+    plotting.plot_policy(target, lambda y: np.asarray(log_p(params, jnp.asarray(y))), np.asarray(x),
                          os.path.join(workdir, "policy.png"), alpha=alpha,
                          suptitle=f"{cfg.target}, {cfg.flow}, epoch {int(state.epoch)}")
     records = read_jsonl(os.path.join(workdir, "metrics.jsonl"))
@@ -173,9 +173,6 @@ def train(cfg: configs.RunConfig, workdir: str | None = None, *, progress: bool 
     built = configs.build(cfg)
     manager, state, start, resumed = _open_run(workdir, cfg, built)
     jsonl = os.path.join(workdir, "metrics.jsonl")
-    _keep_records_upto(jsonl, start)
-    if resumed:
-        log(f"resuming {workdir} from epoch {start}")
     if start >= cfg.epochs:
         manager.close()
         done = os.path.join(workdir, "metrics.json")
@@ -184,6 +181,9 @@ def train(cfg: configs.RunConfig, workdir: str | None = None, *, progress: bool 
             with open(done) as fh:
                 return json.load(fh)
         return finish(workdir, cfg, built, state)
+    _keep_records_upto(jsonl, start)
+    if resumed:
+        log(f"resuming {workdir} from epoch {start}")
 
     run_chunk = jax.jit(built.trainer.run_chunk, static_argnums=1, donate_argnums=0)
     t0 = time.time()

@@ -56,7 +56,16 @@ def _save(fig: Figure, path: str | os.PathLike) -> str:
 
 
 def _batched(fn: ArrayFn, points: np.ndarray, batch: int = 8192) -> np.ndarray:
-    out = [np.asarray(fn(points[i:i + batch]), dtype=np.float64) for i in range(0, len(points), batch)]
+    """fn over points in batches of one fixed size (the last padded), so a jitted fn compiles once."""
+    n = len(points)
+    batch = min(batch, n)
+    out = []
+    for i in range(0, n, batch):
+        part = points[i:i + batch]
+        pad = batch - len(part)
+        if pad:
+            part = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
+        out.append(np.asarray(fn(part), dtype=np.float64)[:batch - pad])
     return np.concatenate(out)
 
 

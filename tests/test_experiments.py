@@ -1,0 +1,281 @@
+"""experiments/train.py and sample.py: outputs, kill-and-resume determinism, bad input.
+
+The command-line tests run the scripts as subprocesses with tiny sizes. They share one
+persistent JAX compilation cache (a temporary directory), so only the first run pays
+for compiling the trainer; the cached executables are the very programs a fresh
+compile produces, so the determinism check is not weakened by it.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments import configs, sample as sample_mod
+from experiments import train as train_mod
+from flowps_jax import checkpoint as ckpt
+from flowps_jax import plotting
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+TINY_FLAGS = ["--flow=affine", "--num_layers=2", "--hidden=8", "--surrogate_hidden=8", "--batch=32",
+              "--inner_iters=2", "--buffer_size=16", "--decay_epochs=20", "--eval_samples=64", "--plot_samples=64",
+              "--progress=false"]
+# 40 chunks of 5 epochs and 20 checkpoints: a kill after the first one lands mid-run
+RUN_FLAGS = TINY_FLAGS + ["--epochs=200", "--chunk=5", "--checkpoint_every=10"]
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    cache = tmp_path_factory.getbasetemp() / "flowps_jax_cache"  # shared with tests/test_sweep.py
+    cache.mkdir(exist_ok=True)
+    e = dict(os.environ)
+    e.update(PYTHONPATH=ROOT + os.pathsep + e.get("PYTHONPATH", ""), JAX_PLATFORMS="cpu",
+             JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+             JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    e.pop("XLA_FLAGS", None)
+    return e
+
+
+def _cli(script, args, env, **kw):
+    return subprocess.run([sys.executable, "-m", f"experiments.{script}", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, **kw)
+
+
+def _last_line(text: str) -> str:
+    lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else ""
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory, env):
+    """An uninterrupted run of RUN_FLAGS (it also fills the compilation cache)."""
+    workdir = tmp_path_factory.mktemp("baseline") / "run"
+    res = _cli("train", RUN_FLAGS + [f"--workdir={workdir}"], env, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return workdir
+
+
+def _final_state(workdir):
+    cfg = configs.from_dict(ckpt.restore_config(workdir))
+    built = configs.build(cfg)
+    abstract = jax.eval_shape(built.trainer.init, jax.random.key(cfg.seed), built.hyper)
+    with ckpt.Checkpointer(workdir, read_only=True) as c:
+        state, _ = c.restore(abstract)
+    return state
+
+
+def _without_wall(records):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in records]
+
+
+def test_outputs_of_a_run(baseline):
+    cfg = json.loads((baseline / "config.json").read_text())
+    assert cfg["batch"] == 32 and cfg["flow"] == "affine" and "epochs" not in cfg
+    records = train_mod.read_jsonl(str(baseline / "metrics.jsonl"))
+    assert [r["epoch"] for r in records] == list(range(5, 201, 5))
+    assert {"reward_mean", "loss", "alpha", "buffer_fill"} <= set(records[0])
+    final = json.loads((baseline / "metrics.json").read_text())
+    assert final["epoch"] == 200 and final["num_evaluations"] == 200 * 32
+    assert {"coverage", "precision", "emc", "mmd2", "forward_kl"} <= set(final)
+    assert ckpt.latest_step(baseline) == 200
+    for name in ("policy.png", "curves.png"):
+        assert (baseline / name).stat().st_size > 10_000
+
+
+def test_killed_and_resumed_run_equals_uninterrupted(baseline, tmp_path, env):
+    workdir = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "experiments.train", *RUN_FLAGS, f"--workdir={workdir}"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    first = workdir / "checkpoints" / "10"
+    deadline = time.time() + 300
+    while not first.is_dir() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, err[-3000:]
+    step = ckpt.latest_step(workdir)
+    assert step is not None and step < 200, f"the kill came too late (step {step})"
+    assert not (workdir / "metrics.json").exists()
+
+    res = _cli("train", RUN_FLAGS + [f"--workdir={workdir}"], env, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "resuming" in res.stdout
+
+    a, b = _final_state(baseline), _final_state(workdir)
+    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert len(leaves_a) == len(leaves_b)
+    for x, y in zip(leaves_a, leaves_b):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    fa = json.loads((baseline / "metrics.json").read_text())
+    fb = json.loads((workdir / "metrics.json").read_text())
+    fa.pop("wall_s"), fb.pop("wall_s")
+    assert fa == fb
+    assert _without_wall(train_mod.read_jsonl(str(baseline / "metrics.jsonl"))) == _without_wall(
+        train_mod.read_jsonl(str(workdir / "metrics.jsonl")))
+
+
+def _snapshot(path):
+    return {p: (os.path.getsize(p), os.path.getmtime(p)) for p in
+            (os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)}
+
+
+# Runs several invocations of one script in one process, each exactly as its command
+# line does (absl's app.run on freshly parsed flags), and reports the exit code, stdout
+# and stderr of each: one interpreter start instead of one per case.
+_DRIVER = r"""
+import contextlib, importlib, io, json, sys
+from absl import app, flags
+script, cases = sys.argv[1], json.loads(sys.argv[2])
+module = importlib.import_module("experiments." + script)
+module._define_flags()
+results = []
+for args in cases:
+    flags.FLAGS.unparse_flags()
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            app.run(module.main, argv=[script + ".py", *args])
+        except SystemExit as exit_:
+            code = exit_.code
+    results.append([code, out.getvalue(), err.getvalue()])
+print(json.dumps(results))
+"""
+
+
+def _drive(script, cases, env):
+    res = subprocess.run([sys.executable, "-c", _DRIVER, script, json.dumps(cases)], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, tmp_path, env):
+    other = tmp_path / "other"
+    shutil.copytree(baseline, other)
+    corrupt = tmp_path / "corrupt"
+    shutil.copytree(baseline, corrupt)
+    for d, _, files in os.walk(corrupt / "checkpoints" / "200" / "state"):
+        for f in files:
+            if os.path.basename(d) == "d":
+                with open(os.path.join(d, f), "wb") as fh:
+                    fh.write(b"garbage")
+    done = tmp_path / "done"
+    shutil.copytree(baseline, done)
+    before, before_done = _snapshot(other), _snapshot(done)
+    cases = [
+        (["--target=nope", f"--workdir={tmp_path / 'a'}"], 2, "unknown target 'nope'"),
+        (["--flow=nope", f"--workdir={tmp_path / 'b'}"], 2, "unknown flow 'nope'"),
+        (["--batch=0", f"--workdir={tmp_path / 'c'}"], 2, "--batch must be a positive integer, got 0"),
+        (["--box_low=0,0,0", "--box_high=1,1,1", f"--workdir={tmp_path / 'd'}"], 2,
+         "the box has 3 dimensions but target 'gmm' has 2"),
+        (RUN_FLAGS + ["--beta=2", f"--workdir={other}"], 1,
+         "holds a run of another configuration: beta=1.0 there, 2.0 requested"),
+        (RUN_FLAGS + ["--epochs=300", f"--workdir={corrupt}"], 1, "state of checkpoint"),
+        (RUN_FLAGS + [f"--workdir={done}"], 0, None),  # a complete run: no error, nothing rewritten
+    ]
+    results = _drive("train", [c[0] for c in cases], env)
+    for (args, code, message), (got, out, err) in zip(cases, results):
+        assert got == code, (args, got, err[-2000:])
+        if message is not None:
+            last = _last_line(err)
+            assert last.startswith("train.py: error: ") and message in last, (args, last)
+    assert "is complete at epoch 200" in results[-1][1]
+    for name in ("a", "b", "c", "d"):
+        assert not (tmp_path / name).exists()
+    assert _snapshot(other) == before and _snapshot(done) == before_done
+    assert ckpt.latest_step(corrupt) == 200 and not (corrupt / "checkpoints" / "300").exists()
+
+    # the real command line of sample.py, on a directory without a checkpoint
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    res = _cli("sample", [f"--workdir={empty}"], env, timeout=300)
+    assert res.returncode == 1 and _last_line(res.stderr).startswith("sample.py: error: no checkpoint directory")
+    assert os.listdir(empty) == []
+    with pytest.raises(configs.ConfigError, match="--num_samples must be a positive integer"):
+        sample_mod.sample(str(baseline), num_samples=0)
+    with pytest.raises(configs.ConfigError, match="--top_k needs --reevaluate"):
+        sample_mod.sample(str(baseline), num_samples=8, top_k=2)
+
+
+def test_sample_from_a_run(baseline, tmp_path):
+    out = tmp_path / "s" / "samples.npz"
+    arrays = sample_mod.sample(str(baseline), num_samples=64, out=str(out), reevaluate=True, top_k=4,
+                               log=lambda s: None)
+    data = dict(np.load(out))
+    assert set(data) >= {"x", "log_prob", "surrogate", "reward", "top_surrogate_idx", "top_debiased_idx"}
+    assert data["x"].shape == (64, 2) and data["log_prob"].shape == (64,) and data["surrogate"].shape == (64,)
+    assert "success" not in data  # gmm has no success criterion
+    # the true reward of gmm is the mixture's log-density: check it against float64 numpy
+    target = configs.build(configs.from_dict(ckpt.restore_config(baseline))).target
+    x = data["x"].astype(np.float64)
+    means, covs = target.info["means"].astype(np.float64), target.info["covs"].astype(np.float64)
+    d = x[:, None, :] - means[None]
+    maha = np.einsum("nki,kij,nkj->nk", d, np.linalg.inv(covs), d)
+    logn = -0.5 * maha - np.log(2 * np.pi) - 0.5 * np.log(np.linalg.det(covs))[None]
+    ref = np.log(np.mean(np.exp(logn), axis=1))
+    np.testing.assert_allclose(data["reward"], ref, rtol=1e-4, atol=1e-3)
+    np.testing.assert_array_equal(data["top_surrogate_idx"], np.argsort(-data["surrogate"], kind="stable")[:4])
+    assert np.all(np.isfinite(data["log_prob"])) and np.all(np.isfinite(data["surrogate"]))
+    assert (out.parent / "ranking.md").exists() and (out.parent / "samples.png").exists()
+    np.testing.assert_array_equal(arrays["x"], data["x"])
+
+
+def test_chunks_never_cross_a_checkpoint():
+    sizes = list(train_mod._chunk_sizes(0, 23, 4, 10))
+    assert [n for n, _ in sizes] == [4, 4, 2, 4, 4, 2, 3]
+    assert [b for _, b in sizes] == [False, False, True, False, False, True, True]
+    assert [n for n, _ in train_mod._chunk_sizes(10, 23, 4, 10)] == [4, 4, 2, 3]
+
+
+def test_config_validation_and_flags():
+    from absl import flags
+
+    fv = flags.FlagValues()
+    configs.define_flags(fv)
+    fv(["prog", "--target=planar", "--target_kwargs=n_links=7,prior=True", "--surrogate_hidden=32,16",
+        "--box_low=-1,-1,-1,-1,-1,-1,-1", "--box_high=1,1,1,1,1,1,1", "--beta=10"])
+    cfg = configs.from_flags(fv)
+    assert cfg.target_kwargs == (("n_links", 7), ("prior", True))
+    assert cfg.surrogate_hidden == (32, 16) and cfg.box_low == (-1.0,) * 7 and cfg.beta == 10.0
+    assert configs.from_dict(cfg.to_dict()) == cfg
+    bad = [dict(target="x"), dict(flow="x"), dict(epochs=0), dict(hidden=-1), dict(p_c=0.5), dict(beta=-1.0),
+           dict(surrogate_hidden=(0,)), dict(box_low=(0.0,)), dict(box_low=(1.0, 0.0), box_high=(0.0, 1.0))]
+    for kw in bad:
+        with pytest.raises(configs.ConfigError):
+            configs.validate(configs.RunConfig(**kw))
+    with pytest.raises(configs.ConfigError, match="takes no argument"):
+        configs.build(configs.RunConfig(target="gmm", target_kwargs={"n_links": 3}))
+
+
+def test_success_of_planar_matches_numpy_kinematics():
+    import envs
+
+    target = envs.make_target("planar", n_links=3)
+    x = np.random.default_rng(0).uniform(-np.pi, np.pi, size=(500, 3)).astype(np.float32)
+    got = np.asarray(jax.jit(sample_mod.success_fn(target))(jnp.asarray(x)))
+    tip = plotting.planar_joint_positions(x, total_length=3.0)[:, -1]
+    want = np.linalg.norm(tip - np.array([2.0, 0.0]), axis=-1) < 0.3
+    close = np.abs(np.linalg.norm(tip - np.array([2.0, 0.0]), axis=-1) - 0.3) < 1e-5
+    np.testing.assert_array_equal(got[~close], want[~close])
+    assert want.any() and not want.all()
+
+
+def test_importance_ranking():
+    reward = np.array([0.0, 5.0, 1.0, 1.0])
+    log_prob = np.array([0.0, 0.0, 0.0, -50.0])  # sample 3: rare under p, so heavily weighted
+    order, counts, ess = sample_mod.importance_ranking(reward, log_prob, seed=0)
+    w = np.exp(reward - log_prob - np.max(reward - log_prob))
+    w /= w.sum()
+    assert counts.sum() == 4 and order[0] == 3 and np.isclose(ess, 1.0 / np.sum(w ** 2))
