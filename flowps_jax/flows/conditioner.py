@@ -1,40 +1,24 @@
 """MLP conditioner of a coupling layer (thesis §3.3.1: m(x_{<=d})).
 
 The conditioner maps the masked input x (shape (..., D), transformed entries set
-to zero) to the parameters of the element-wise transform, shape (..., D, P). The
-input is divided by the spline bound b, so that it is O(1) on [-b, b]^D. The last
-layer is initialised to zero, so every coupling layer starts at the identity (zero
-parameters give the identity for all transforms of this package).
+to zero) to the parameters of the element-wise transform, shape (..., D, P):
+
+    h_0 = x / b,   h_i = silu(h_{i-1} W_i + c_i)  (i = 1..depth, width ``hidden``),
+    out = h_depth W_out + c_out,  reshaped to (..., D, P).
+
+The input is divided by the spline bound b, so that it is O(1) on [-b, b]^D. Hidden
+weights are LeCun-normal; the output layer is zero, so every coupling layer starts
+at the identity (zero parameters give the identity for all transforms here).
+Parameters are a plain dict pytree {"hidden": [{"w", "b"}, ...], "out": {"w", "b"}}.
 """
 
 from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple, Sequence
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-
-class _MLP(nn.Module):
-  """depth x Dense(hidden) + SiLU, then a zero-initialised Dense(D * P)."""
-
-  hidden: int
-  depth: int
-  out_shape: tuple[int, int]
-
-  @nn.compact
-  def __call__(self, x: jax.Array) -> jax.Array:
-    h = x
-    for _ in range(self.depth):
-      h = nn.silu(nn.Dense(self.hidden)(h))
-    out = nn.Dense(
-        int(np.prod(self.out_shape)),
-        kernel_init=nn.initializers.zeros,
-        bias_init=nn.initializers.zeros,
-    )(h)
-    return out.reshape(x.shape[:-1] + self.out_shape)
 
 
 class Conditioner(NamedTuple):
@@ -54,13 +38,26 @@ def make_conditioner(dim: int, num_params: int, *, hidden: int, depth: int,
 
   input_scale: (D,) numbers the input is divided by (the spline bounds).
   """
-  module = _MLP(hidden=hidden, depth=depth, out_shape=(dim, num_params))
   inv_scale = 1.0 / np.asarray(input_scale, dtype=np.float32)
+  widths = [dim] + [hidden] * depth
 
   def init(key: jax.Array) -> Any:
-    return module.init(key, jnp.zeros((1, dim), jnp.float32))["params"]
+    keys = jax.random.split(key, max(depth, 1))
+    layers = []
+    for i in range(depth):
+      fan_in, fan_out = widths[i], widths[i + 1]
+      w = jax.random.normal(keys[i], (fan_in, fan_out), jnp.float32)
+      layers.append({"w": w / np.sqrt(fan_in),
+                     "b": jnp.zeros((fan_out,), jnp.float32)})
+    out = {"w": jnp.zeros((widths[-1], dim * num_params), jnp.float32),
+           "b": jnp.zeros((dim * num_params,), jnp.float32)}
+    return {"hidden": layers, "out": out}
 
   def apply(params: Any, x: jax.Array) -> jax.Array:
-    return module.apply({"params": params}, x * inv_scale.astype(x.dtype))
+    h = x * inv_scale.astype(x.dtype)
+    for layer in params["hidden"]:
+      h = jax.nn.silu(h @ layer["w"] + layer["b"])
+    out = h @ params["out"]["w"] + params["out"]["b"]
+    return out.reshape(x.shape[:-1] + (dim, num_params))
 
   return Conditioner(init=init, apply=apply)

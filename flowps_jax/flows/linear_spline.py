@@ -22,6 +22,8 @@ import distrax
 import jax
 import jax.numpy as jnp
 
+from flowps_jax.flows.spline_utils import clamp, select
+
 MIN_DENSITY = 1e-4
 
 
@@ -31,40 +33,36 @@ def num_params(num_bins: int) -> int:
 
 def _bin_masses(logits: jax.Array) -> jax.Array:
   k = logits.shape[-1]
-  return (1.0 - MIN_DENSITY) * jax.nn.softmax(logits) + MIN_DENSITY / k
+  return (1.0 - MIN_DENSITY) * jax.nn.softmax(logits, axis=-1) + MIN_DENSITY / k
 
 
 def _forward(x, logits, bound):
-  """Scalar x, logits (K,), scalar bound -> (y, log|dy/dx|)."""
+  """x (...), logits (..., K), bound broadcasting with x -> (y, log|dy/dx|)."""
   k = logits.shape[-1]
   q = _bin_masses(logits)
-  cdf = jnp.concatenate([jnp.zeros((1,), q.dtype), jnp.cumsum(q)])
+  cdf_left = jnp.cumsum(q, axis=-1) - q
   inside = jnp.abs(x) < bound
-  t = jnp.clip((x + bound) / (2.0 * bound), 0.0, 1.0)
-  idx = jnp.clip(jnp.floor(t * k).astype(jnp.int32), 0, k - 1)
-  alpha = t * k - idx
-  y_in = 2.0 * bound * (cdf[idx] + alpha * q[idx]) - bound
-  logdet_in = jnp.log(q[idx] * k)
-  return jnp.where(inside, y_in, x), jnp.where(inside, logdet_in, 0.0)
+  t = clamp((x + bound) / (2.0 * bound), 0.0, 1.0)
+  idx = jnp.clip(jnp.floor(t * k), 0, k - 1)
+  onehot = (jnp.arange(k, dtype=x.dtype) == idx[..., None]).astype(q.dtype)
+  q_bin = select(onehot, q)
+  y_in = 2.0 * bound * (select(onehot, cdf_left) + (t * k - idx) * q_bin) - bound
+  return jnp.where(inside, y_in, x), jnp.where(inside, jnp.log(q_bin * k), 0.0)
 
 
 def _inverse(y, logits, bound):
-  """Scalar y, logits (K,), scalar bound -> (x, log|dx/dy|)."""
+  """y (...), logits (..., K), bound broadcasting with y -> (x, log|dx/dy|)."""
   k = logits.shape[-1]
   q = _bin_masses(logits)
-  cdf = jnp.concatenate([jnp.zeros((1,), q.dtype), jnp.cumsum(q)])
+  cdf_right = jnp.cumsum(q, axis=-1)
   inside = jnp.abs(y) < bound
-  s = jnp.clip((y + bound) / (2.0 * bound), 0.0, 1.0)
-  idx = jnp.clip(jnp.sum(s >= cdf[1:-1]), 0, k - 1)
-  alpha = jnp.clip((s - cdf[idx]) / q[idx], 0.0, 1.0)
+  s = clamp((y + bound) / (2.0 * bound), 0.0, 1.0)
+  idx = jnp.clip(jnp.sum(s[..., None] >= cdf_right[..., :-1], axis=-1), 0, k - 1)
+  onehot = (jnp.arange(k) == idx[..., None]).astype(q.dtype)
+  q_bin = select(onehot, q)
+  alpha = clamp((s - select(onehot, cdf_right - q)) / q_bin, 0.0, 1.0)
   x_in = 2.0 * bound * (idx + alpha) / k - bound
-  logdet_in = -jnp.log(q[idx] * k)
-  return jnp.where(inside, x_in, y), jnp.where(inside, logdet_in, 0.0)
-
-
-_SIGNATURE = "(),(k),()->(),()"
-_forward_v = jnp.vectorize(_forward, signature=_SIGNATURE)
-_inverse_v = jnp.vectorize(_inverse, signature=_SIGNATURE)
+  return jnp.where(inside, x_in, y), jnp.where(inside, -jnp.log(q_bin * k), 0.0)
 
 
 class LinearSpline(distrax.Bijector):
@@ -81,7 +79,7 @@ class LinearSpline(distrax.Bijector):
     self._bound = jnp.asarray(bound, params.dtype)
 
   def forward_and_log_det(self, x: jax.Array):
-    return _forward_v(x, self._params, self._bound)
+    return _forward(x, self._params, self._bound)
 
   def inverse_and_log_det(self, y: jax.Array):
-    return _inverse_v(y, self._params, self._bound)
+    return _inverse(y, self._params, self._bound)

@@ -35,6 +35,8 @@ import distrax
 import jax
 import jax.numpy as jnp
 
+from flowps_jax.flows.spline_utils import clamp, select
+
 MIN_BIN_WIDTH = 1e-4
 MIN_DENSITY = 1e-4
 
@@ -62,43 +64,46 @@ def spline_knots(params: jax.Array):
 
 
 def _forward(x, params, bound):
-  """Scalar x, params (2K+1,), scalar bound -> (y, log|dy/dx|)."""
+  """x (...), params (..., 2K+1), bound broadcasting with x -> (y, log|dy/dx|)."""
   widths, v, knots_x, knots_cdf = spline_knots(params)
   k = widths.shape[-1]
   inside = jnp.abs(x) < bound
-  t = jnp.clip((x + bound) / (2.0 * bound), 0.0, 1.0)
-  idx = jnp.clip(jnp.sum(t >= knots_x[1:-1]), 0, k - 1)
-  w, v0, v1 = widths[idx], v[idx], v[idx + 1]
-  alpha = jnp.clip((t - knots_x[idx]) / w, 0.0, 1.0)
-  cdf = knots_cdf[idx] + alpha * v0 * w + 0.5 * alpha**2 * (v1 - v0) * w
+  t = clamp((x + bound) / (2.0 * bound), 0.0, 1.0)
+  idx = jnp.clip(jnp.sum(t[..., None] >= knots_x[..., 1:-1], axis=-1), 0, k - 1)
+  onehot = (jnp.arange(k) == idx[..., None]).astype(widths.dtype)
+  w = select(onehot, widths)
+  v0, v1 = select(onehot, v[..., :-1]), select(onehot, v[..., 1:])
+  alpha = clamp((t - select(onehot, knots_x[..., :-1])) / w, 0.0, 1.0)
+  cdf = (select(onehot, knots_cdf[..., :-1]) + alpha * v0 * w
+         + 0.5 * alpha**2 * (v1 - v0) * w)
   pdf = v0 + alpha * (v1 - v0)
   y_in = 2.0 * bound * cdf - bound
   return jnp.where(inside, y_in, x), jnp.where(inside, jnp.log(pdf), 0.0)
 
 
 def _inverse(y, params, bound):
-  """Scalar y, params (2K+1,), scalar bound -> (x, log|dx/dy|)."""
+  """y (...), params (..., 2K+1), bound broadcasting with y -> (x, log|dx/dy|)."""
   widths, v, knots_x, knots_cdf = spline_knots(params)
   k = widths.shape[-1]
   inside = jnp.abs(y) < bound
-  s = jnp.clip((y + bound) / (2.0 * bound), 0.0, 1.0)
-  idx = jnp.clip(jnp.sum(s >= knots_cdf[1:-1]), 0, k - 1)
-  w, v0, v1 = widths[idx], v[idx], v[idx + 1]
+  s = clamp((y + bound) / (2.0 * bound), 0.0, 1.0)
+  idx = jnp.clip(jnp.sum(s[..., None] >= knots_cdf[..., 1:-1], axis=-1), 0,
+                 k - 1)
+  onehot = (jnp.arange(k) == idx[..., None]).astype(widths.dtype)
+  w = select(onehot, widths)
+  v0, v1 = select(onehot, v[..., :-1]), select(onehot, v[..., 1:])
   a = 0.5 * (v1 - v0) * w
   beta = v0 * w
-  minus_c = jnp.maximum(s - knots_cdf[idx], 0.0)
+  minus_c = clamp(s - select(onehot, knots_cdf[..., :-1]), 0.0, 1.0)
   # The exact discriminant is (w q(t))^2 >= (w min(v0, v1))^2 > 0; the floor only
   # removes rounding below that bound.
-  disc = jnp.maximum(beta**2 + 4.0 * a * minus_c, (w * jnp.minimum(v0, v1))**2)
-  alpha = jnp.clip(2.0 * minus_c / (beta + jnp.sqrt(disc)), 0.0, 1.0)
+  disc = beta**2 + 4.0 * a * minus_c
+  floor = (w * jnp.minimum(v0, v1))**2
+  disc = jnp.where(disc < floor, floor, disc)
+  alpha = clamp(2.0 * minus_c / (beta + jnp.sqrt(disc)), 0.0, 1.0)
   pdf = v0 + alpha * (v1 - v0)
-  x_in = 2.0 * bound * (knots_x[idx] + alpha * w) - bound
+  x_in = 2.0 * bound * (select(onehot, knots_x[..., :-1]) + alpha * w) - bound
   return jnp.where(inside, x_in, y), jnp.where(inside, -jnp.log(pdf), 0.0)
-
-
-_SIGNATURE = "(),(p),()->(),()"
-_forward_v = jnp.vectorize(_forward, signature=_SIGNATURE)
-_inverse_v = jnp.vectorize(_inverse, signature=_SIGNATURE)
 
 
 class QuadraticSpline(distrax.Bijector):
@@ -117,7 +122,7 @@ class QuadraticSpline(distrax.Bijector):
     self._bound = jnp.asarray(bound, params.dtype)
 
   def forward_and_log_det(self, x: jax.Array):
-    return _forward_v(x, self._params, self._bound)
+    return _forward(x, self._params, self._bound)
 
   def inverse_and_log_det(self, y: jax.Array):
-    return _inverse_v(y, self._params, self._bound)
+    return _inverse(y, self._params, self._bound)
