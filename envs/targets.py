@@ -15,18 +15,22 @@ q = sum_k w_k N(mu_k, S_k) whose modes are far apart (in Mahalanobis units),
 because the cross terms of the power vanish where one component dominates.  With equal
 weights and equal determinants (all three mixtures here) the tempered target is the mixture
 with the same equal weights and covariances alpha S_k ("components" reference).  It is exact
-at alpha = 1; for ``gmm`` and ``sparse_gmm`` at alpha = 0.5 its total-variation distance to
-the grid-normalised q^2 is below 1e-3 (tests/test_targets.py).  ``gmm40`` has pairs of modes
-only 1.2 apart (unit covariances), where the approximation is off by TV 0.05 at alpha = 0.5,
-so its tempered reference is the exact q^(1/alpha) normalised on a grid of the box ("grid"
-reference: log-density exact up to the quadrature of log Z, samples drawn cell-wise with
-uniform jitter inside the cell).
+at alpha = 1; for ``gmm`` and ``sparse_gmm`` its total-variation distance to the
+grid-normalised q^(1/alpha) is ~1e-12 at alpha = 0.5 and 0.3 (float64, grid steps 0.02 and
+0.005; tests/test_targets.py asserts < 1e-3).  ``gmm40`` has pairs of modes only 1.2 apart
+(unit covariances), where the approximation is off by TV 0.022 at alpha = 0.7 and 0.050 at
+alpha = 0.5, so its tempered reference is the exact q^(1/alpha) normalised on a
+``reference_grid``^2 grid of the box ("grid" reference, default 1024^2: cells of 0.098 against
+a tempered standard deviation of 0.71 at alpha = 0.5; log-density exact up to the
+quadrature of log Z, samples drawn cell-wise with uniform jitter inside the cell).
 
 ``planar`` (thesis §6.3): x are the n relative joint angles of a planar arm of total length
 3, r(x) = log N(tip(x); (2, 0), 0.1 I) [+ log N(x; 0, diag(1, 0.04, ..., 0.04))].  Its
 exact tempered success rate is computed for n = 2 on a grid of the box with traced alpha
-(``planar_exact_success_rate``); for n = 7 with the prior the long-MCMC reference of
-``envs/mcmc_reference.py`` (benchmarks/planar_mcmc.md) is tabulated.
+(``planar_exact_success_rate``); for n = 7 (with and without the prior) the long-MCMC
+reference of ``envs/mcmc_reference.py`` (benchmarks/planar_mcmc.md) is tabulated for
+alpha in {0.5, 1}.  With the prior the target's mode is the straight arm (tip (3, 0), a miss):
+the tempered target itself succeeds only ~5e-6 (alpha 0.5) / 6e-4 (alpha 1) of the time.
 """
 
 from __future__ import annotations
@@ -61,7 +65,7 @@ __all__ = [
     "PLANAR_GOAL_VAR",
     "PLANAR_SUCCESS_RADIUS",
     "PLANAR_TOTAL_LENGTH",
-    "PLANAR7_PRIOR_REFERENCE",
+    "PLANAR7_REFERENCE",
 ]
 
 
@@ -166,10 +170,16 @@ def mixture_log_prob(x: Array, means: Array, precisions: Array, log_dets: Array,
 
 def mixture_sample(key: Array, n: int, means: Array, chols: Array,
                    alpha: Array | float = 1.0) -> Array:
-    """n exact samples (n, D) of (1/K) sum_k N(mu_k, alpha S_k); chols (K, D, D) with L L^T = S_k."""
-    k_comp, k_eps = jax.random.split(key)
-    comp = jax.random.randint(k_comp, (n,), 0, means.shape[0])
-    eps = jax.random.normal(k_eps, (n, means.shape[-1]), jnp.float32)
+    """n exact samples (n, D) of (1/K) sum_k N(mu_k, alpha S_k); chols (K, D, D) with L L^T = S_k.
+
+    One uniform draw u (n, D + 1) feeds both the component, floor(K u_0), and the normals,
+    Phi^-1(u_1..D) (what jax.random.normal does internally): one random-bits kernel to
+    compile instead of three.
+    """
+    num, dim = means.shape
+    u = jax.random.uniform(key, (n, dim + 1), jnp.float32, minval=1e-7, maxval=1.0 - 1e-7)
+    comp = jnp.minimum((u[:, 0] * num).astype(jnp.int32), num - 1)
+    eps = jax.scipy.special.ndtri(u[:, 1:])
     scale = jnp.sqrt(jnp.asarray(alpha, jnp.float32))
     return means[comp] + scale * jnp.einsum("nij,nj->ni", chols[comp], eps)
 
@@ -213,12 +223,10 @@ def _grid_tempered(reward: Callable, low: np.ndarray, high: np.ndarray, n_grid: 
 
     def sample(key, n, alpha):
         centres, h, lg = logits(jnp.asarray(alpha, jnp.float32))
-        k_cell, k_jit = jax.random.split(key)
+        u = jax.random.uniform(key, (n, 3), jnp.float32)
         cdf = jnp.cumsum(jax.nn.softmax(lg))
-        u = jax.random.uniform(k_cell, (n,), jnp.float32) * cdf[-1]
-        idx = jnp.clip(jnp.searchsorted(cdf, u), 0, centres.shape[0] - 1)
-        jitter = jax.random.uniform(k_jit, (n, 2), jnp.float32, -0.5, 0.5) * h
-        return centres[idx] + jitter
+        idx = jnp.clip(jnp.searchsorted(cdf, u[:, 0] * cdf[-1]), 0, centres.shape[0] - 1)
+        return centres[idx] + (u[:, 1:] - 0.5) * h
 
     return log_prob, sample
 
@@ -332,9 +340,16 @@ PLANAR_SUCCESS_RADIUS = 0.3
 PLANAR_PRIOR_VAR_FIRST = 1.0
 PLANAR_PRIOR_VAR_REST = 0.04
 
-# Success rate of the exact tempered 7-link target with the prior, from the long MCMC run
-# of envs/mcmc_reference.py (benchmarks/planar_mcmc.md): {alpha: (rate, standard error)}.
-PLANAR7_PRIOR_REFERENCE: dict[float, tuple[float, float]] = {}
+# Success rate of the exact tempered 7-link target, from the long MCMC runs of
+# envs/mcmc_reference.py (benchmarks/planar_mcmc.md): {(prior, alpha): (rate, standard error)}.
+# Command: python -m envs.mcmc_reference --alpha 0.5 1.0 [--no_prior] (1024 chains x 20,000
+# steps after 2 x 4,000 warm-up; split-R-hat of the success indicator <= 1.008).
+PLANAR7_REFERENCE: dict[tuple[bool, float], tuple[float, float]] = {
+    (True, 0.5): (3.857e-6, 1.0e-6),
+    (True, 1.0): (6.537e-4, 1.4e-5),
+    (False, 0.5): (0.5407, 0.0018),
+    (False, 1.0): (0.2927, 0.0015),
+}
 
 
 def planar_tip(x: Array, total_length: float = PLANAR_TOTAL_LENGTH) -> Array:
@@ -420,10 +435,12 @@ def planar_exact_success_rate_np(alpha, n_grid: int = 4096, prior: bool = False,
 def _planar_reference_rate(alpha: Array, n_links: int, prior: bool, n_grid: int) -> Array:
     if n_links == 2:
         return planar_exact_success_rate(alpha, n_grid, prior)
-    table = PLANAR7_PRIOR_REFERENCE if (n_links == 7 and prior) else {}
     rate = jnp.float32(jnp.nan)
-    for a, (value, _) in table.items():
-        rate = jnp.where(jnp.abs(alpha - a) < 1e-6, jnp.float32(value), rate)
+    if n_links != 7:
+        return rate
+    for (with_prior, a), (value, _) in PLANAR7_REFERENCE.items():
+        if with_prior == prior:
+            rate = jnp.where(jnp.abs(alpha - a) < 1e-6, jnp.float32(value), rate)
     return rate
 
 
@@ -431,9 +448,12 @@ def make_planar(*, n_links: int = 2, prior: bool = False, reference_grid: int = 
     """``planar``: n-link planar arm reaching (2, 0) (thesis §6.3, METHOD §4); box [-pi, pi]^n.
 
     evaluate returns success_rate (share of samples with ||tip - (2,0)|| < 0.3),
-    target_success_rate (the exact tempered target's: grid for n = 2, the MCMC table for
-    n = 7 with prior, NaN where none is known) and, for n = 2, branch_share_pos (share of
-    successes with x_2 > 0; NaN without successes).
+    target_success_rate (the exact tempered target's: grid for n = 2, the MCMC table
+    ``PLANAR7_REFERENCE`` for n = 7, NaN where none is known) and, for n = 2,
+    branch_share_pos (share of successes with x_2 > 0; NaN without successes).
+    With the prior (meant for n = 7) the target's mode is the straight arm, tip (3, 0):
+    the prior outweighs the wide goal likelihood and successes are rare (see
+    benchmarks/planar_mcmc.md).
     """
     if not isinstance(n_links, (int, np.integer)) or n_links < 1:
         raise ValueError(f"n_links must be a positive int, got {n_links!r}")

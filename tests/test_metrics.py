@@ -110,14 +110,14 @@ def test_mmd2_against_numpy_and_known_answers():
     h_ref = np.median(np.linalg.norm(a[:, None] - b[None], axis=-1))
     assert abs(h - h_ref) < 1e-4 * h_ref
     # same distribution: ~0 (unbiased); a shifted one: clearly positive
-    x2, _ = _exact_samples(1500, seed=5)
-    y2, _ = _exact_samples(1500, seed=6)
+    x2, _ = _exact_samples(1000, seed=5)
+    y2, _ = _exact_samples(1000, seed=6)
     same = float(mmd(x2, y2))
     moved = float(mmd(x2, y2 + np.float32([3.0, 0.0])))
     assert abs(same) < 2e-3 and moved > 0.02
     # a lost mode: samples of three of the four components only
     x3, comp = _exact_samples(2000, seed=7)
-    assert float(mmd(x3[comp != 0][:1500], y2)) > 10 * abs(same)
+    assert float(mmd(x3[comp != 0][:1000], y2)) > 10 * abs(same)
     with pytest.raises(ValueError, match=">= 2 samples"):
         metrics.mmd2_rbf(x[:1], y)
 

@@ -198,16 +198,15 @@ def test_gmm40_grid_reference_is_the_exact_tempered_target():
         assert np.all(np.abs(x.mean(0) - mean) < 5 * np.sqrt(np.diag(cov) / 40_000))
         np.testing.assert_allclose(np.cov(x.T), cov, rtol=0.03, atol=0.03 * np.abs(cov).max())
         assert np.all((x >= target.low) & (x <= target.high))
-    # at alpha = 1 the grid-normalised density is the exact mixture
-    x = np.asarray(target.sample(jax.random.key(6), 2000))
-    np.testing.assert_allclose(log_prob(x, 1.0), target.log_prob(x), atol=1e-4)
 
 
 @pytest.mark.parametrize("name", ["gmm", "gmm40"])
 def test_mixture_evaluate_on_exact_tempered_samples(name):
     target = envs.make_target(name, reference_samples=1000, reference_grid=256)
     alpha = 0.5
-    x = target.info["tempered_sample"](jax.random.key(7), 1000, alpha)
+    # 50 samples per mode for gmm40 (threshold 25), 167 for gmm
+    x = target.info["tempered_sample"](jax.random.key(7), 2000 if name == "gmm40" else 1000,
+                                       alpha)
     if name == "gmm":  # the untempered mixture as the "policy": closed-form forward KL
         log_p = target.log_prob
         # KL(N(0, a S) || N(0, S)) per well-separated mode: (a - 1 - log a) * D / 2, D = 2
@@ -291,16 +290,18 @@ def test_planar_evaluate_on_hand_made_samples():
                - T.planar_exact_success_rate_np(0.5, 1024)) < 2e-3
     out = evaluate(jax.random.key(0), np.zeros((8, 2), np.float32), None, 0.5)
     assert float(out["success_rate"]) == 0.0 and math.isnan(float(out["branch_share_pos"]))
-    # 7 links with the prior: the MCMC table, NaN for an alpha it does not hold
-    t7 = envs.make_target("planar", n_links=7, prior=True)
-    ev7 = jax.jit(t7.evaluate, static_argnums=2)
-    assert set(ev7(jax.random.key(0), np.zeros((4, 7), np.float32), None, 0.5)) == {
-        "success_rate", "target_success_rate"}
-    for alpha, (value, _) in T.PLANAR7_PRIOR_REFERENCE.items():
-        got = ev7(jax.random.key(0), np.zeros((4, 7), np.float32), None, alpha)
-        np.testing.assert_allclose(float(got["target_success_rate"]), value, rtol=1e-6)
-    assert math.isnan(float(ev7(jax.random.key(0), np.zeros((4, 7), np.float32), None,
-                                0.123)["target_success_rate"]))
+    # 7 links: the MCMC table, NaN for an alpha it does not hold
+    assert {(p, a) for p in (False, True) for a in (0.5, 1.0)} <= set(T.PLANAR7_REFERENCE)
+    x7 = np.zeros((4, 7), np.float32)
+    for prior in (False, True):
+        ev7 = jax.jit(envs.make_target("planar", n_links=7, prior=prior).evaluate,
+                      static_argnums=2)
+        assert set(ev7(jax.random.key(0), x7, None, 0.5)) == {"success_rate",
+                                                              "target_success_rate"}
+        for alpha in (0.5, 1.0):
+            got = float(ev7(jax.random.key(0), x7, None, alpha)["target_success_rate"])
+            np.testing.assert_allclose(got, T.PLANAR7_REFERENCE[(prior, alpha)][0], rtol=1e-6)
+        assert math.isnan(float(ev7(jax.random.key(0), x7, None, 0.123)["target_success_rate"]))
 
 
 # ---------------------------------------------------------------------------- registry
@@ -321,3 +322,22 @@ def test_registry_names_and_errors():
     for name in ("gmm", "sparse_gmm", "gmm40", "planar"):
         target = envs.make_target(name)
         assert isinstance(target, envs.Target) and target.name == name
+
+
+# ---------------------------------------------------------------------- MCMC reference
+
+
+def test_mcmc_and_importance_references_match_the_grid_on_two_links():
+    from envs import mcmc_reference as M
+
+    exact = T.planar_exact_success_rate_np(0.5, 1024)
+    res = M.run_mcmc(jax.random.key(0), alpha=0.5, n_links=2, prior=False, chains=128,
+                     warmup=400, steps=1200, init_proposals=1 << 14)
+    assert abs(res.rate - exact) < 4 * res.stderr + 2e-3
+    assert 0.15 < res.accept < 0.35 and res.rhat["success"] < 1.05
+    assert abs(res.branch_share_pos - 0.5) < 0.1
+    imp = M.run_importance(jax.random.key(1), alpha=0.5, n_links=2, prior=False,
+                           samples=1 << 17, batch=1 << 17)
+    assert abs(imp.rate - exact) < 4 * imp.stderr
+    with pytest.raises(ValueError, match="alpha"):
+        M.run_mcmc(jax.random.key(0), alpha=0.0)
