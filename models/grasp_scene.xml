@@ -37,6 +37,8 @@
   </visual>
 
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.75 0.8 0.88" rgb2="0.35 0.4 0.48"
+             width="256" height="256"/>
     <texture name="grid" type="2d" builtin="checker" width="256" height="256"
              rgb1="0.55 0.55 0.6" rgb2="0.5 0.5 0.55"/>
     <material name="floor" texture="grid" texrepeat="8 8"/>
@@ -59,8 +61,8 @@
   <worldbody>
     <light name="key" pos="0.45 -0.35 0.6" dir="0.4 0.9 -1.2" diffuse="0.8 0.8 0.8" castshadow="true"/>
     <light name="fill" pos="0.6 0.4 0.8" dir="0 -0.4 -1" diffuse="0.4 0.4 0.4" castshadow="false"/>
-    <camera name="side" pos="0.6 -0.26 0.12" xyaxes="1 0 0 0 0.42 0.91" fovy="45"/>
-    <camera name="top" pos="0.6 0 0.45" xyaxes="1 0 0 0 1 0" fovy="40"/>
+    <camera name="side" pos="0.78 -0.28 0.14" xyaxes="0.8412 0.5408 0 -0.1264 0.1966 0.9723" fovy="40"/>
+    <camera name="top" pos="0.6 0 0.35" xyaxes="1 0 0 0 1 0" fovy="35"/>
 
     <!-- tray: floor collider (plane, top at z = 0) and visual walls, inner half size 0.2 m -->
     <body name="tray" pos="0.6 0 0">

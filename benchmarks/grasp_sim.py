@@ -1,0 +1,221 @@
+"""Grasp-simulation benchmark: MJX vs plain MuJoCo (all host threads) [vs PyBullet, one core].
+
+For each physics preset and batch size it reports, on the machine it runs on:
+  * MJX (the JAX backend on the default JAX device): compile time of the batched rollout,
+    attempts/s and physics steps/s of the full reward call (guards, start test, all steps,
+    success test, reward);
+  * plain MuJoCo through ``mujoco.rollout`` on all CPU threads: attempts/s and steps/s of the
+    stepping alone and of the whole reference (with its Python-side start and end tests);
+  * the ratio MJX / plain MuJoCo (stepping alone: the fairer, harder yardstick);
+  * agreement of the success flags of MJX and plain MuJoCo on 2,000 near-brick actions
+    (issue 7: TCP within 1 cm of the brick's centre, roll and pitch within 0.3 rad, any yaw
+    and gap) and on 2,000 such actions that start free of penetration;
+  * optionally PyBullet on one core, the thesis's engine (``--pybullet``; needs the ``bench``
+    extra), the same scene from primitives (benchmarks/grasp_pybullet.py).
+
+Usage:
+  python benchmarks/grasp_sim.py --presets=default --batches=2000,8192 --agreement=2000
+  python benchmarks/grasp_sim.py --presets=default,it4 --batches=256 --agreement=0   # CPU
+A markdown table is printed last; ``--json`` appends one JSON line per measurement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+#: The physics configurations compared (GraspConfig overrides); docs/grasp.md and
+#: benchmarks/grasp_sim.md record what each one measured.
+PRESETS = {
+    "default": {},
+    "v1_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8,
+                       contact_solimp=(0.95, 0.99, 0.001)),
+    "dt4_it4": dict(timestep=0.004, iterations=4, ls_iterations=4),
+    "dt4_it6": dict(timestep=0.004, iterations=6, ls_iterations=6),
+    "dt5_it8": dict(timestep=0.005, iterations=8, ls_iterations=8),
+    "dt5_it8_ls4": dict(timestep=0.005, iterations=8, ls_iterations=4),
+    "dt5_it6": dict(timestep=0.005, iterations=6, ls_iterations=6),
+    "dt5_it4": dict(timestep=0.005, iterations=4, ls_iterations=4),
+    "dt5_it8_lean": dict(timestep=0.005, iterations=8, ls_iterations=8, use_stud_pairs=False,
+                         finger_condim_floor=1),
+    "dt5_it8_elliptic": dict(timestep=0.005, iterations=8, ls_iterations=8, cone="elliptic"),
+    "dt4_it8_cg": dict(timestep=0.004, iterations=8, ls_iterations=8, solver="cg"),
+}
+
+
+def near_brick_sets(runner, n: int, seed: int = 0):
+    """(issue set (n, 7), free-start set (n, 7)) of near-brick actions."""
+    from envs import grasp_model as gm
+
+    rng = np.random.default_rng(seed)
+    issue = gm.near_brick_actions(rng, n)
+    free = []
+    while sum(len(f) for f in free) < n:
+        x = gm.near_brick_actions(rng, 4 * n)
+        free.append(x[~runner.prepare(x)[2]])
+    return issue, np.concatenate(free)[:n]
+
+
+def time_mjx(rollout, x, repeats: int):
+    import jax
+
+    start = time.perf_counter()
+    out = jax.block_until_ready(rollout(x))
+    compile_s = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = jax.block_until_ready(rollout(x))
+        times.append(time.perf_counter() - start)
+    return compile_s, float(np.median(times)), out
+
+
+def time_reference(runner, x, repeats: int):
+    x_safe, finite_in, pen, state0, ctrl = runner.prepare(x)
+    step_times, total_times = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        runner(x)
+        total_times.append(time.perf_counter() - start)
+        runner.simulate(state0, ctrl)
+        step_times.append(runner.last_rollout_seconds)
+    return float(np.median(step_times)), float(np.median(total_times))
+
+
+def agreement(rollout, runner, x, chunk: int):
+    """Share of equal success flags, MJX vs plain MuJoCo, with the MJX batch fixed at chunk."""
+    import jax
+
+    pad = (-len(x)) % chunk
+    xp = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
+    success = np.concatenate([np.asarray(jax.block_until_ready(rollout(xp[i:i + chunk]))[1])
+                              for i in range(0, len(xp), chunk)])[:len(x)]
+    _, ref_success, ref_info = runner(x)
+    return {"agree": float(np.mean(success == ref_success)),
+            "success_mjx": float(success.mean()), "success_mujoco": float(ref_success.mean()),
+            "start_penetration": float(ref_info["start_penetration"].mean())}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--presets", default="default")
+    parser.add_argument("--batches", default="2000,8192")
+    parser.add_argument("--agreement", type=int, default=2000,
+                        help="near-brick actions per agreement set (0: skip)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=0, help="plain MuJoCo threads (0: all)")
+    parser.add_argument("--pybullet", action="store_true")
+    parser.add_argument("--pybullet_attempts", type=int, default=100)
+    parser.add_argument("--time_budget", type=float, default=0.0,
+                        help="skip remaining presets after this many seconds (0: none)")
+    parser.add_argument("--json", default="")
+    args = parser.parse_args(argv)
+
+    import jax
+
+    from envs import grasp
+    from envs.grasp_reference import ReferenceRunner
+
+    presets = [p for p in args.presets.split(",") if p]
+    unknown = [p for p in presets if p not in PRESETS]
+    if unknown:
+        parser.error(f"unknown presets {unknown}; known: {sorted(PRESETS)}")
+    batches = [int(b) for b in args.batches.split(",") if b]
+    threads = args.threads or os.cpu_count() or 1
+    device = jax.devices()[0]
+    device_name = f"{device.platform}:{getattr(device, 'device_kind', device.platform)}"
+    print(f"# JAX {jax.__version__} on {device_name}; plain MuJoCo on {threads} threads "
+          f"(os.cpu_count() = {os.cpu_count()})", flush=True)
+    rows = []
+    t_begin = time.perf_counter()
+
+    def emit(record):
+        record.update(device=device_name, threads=threads)
+        rows.append(record)
+        print(json.dumps(record), flush=True)
+        if args.json:
+            with open(args.json, "a") as f:
+                f.write(json.dumps(record) + "\n")
+
+    for preset in presets:
+        if args.time_budget and time.perf_counter() - t_begin > args.time_budget:
+            print(f"# time budget spent; skipping {preset}", flush=True)
+            continue
+        config = dataclasses.replace(grasp.GraspConfig(), **PRESETS[preset])
+        rollout = grasp.make_rollout(config)
+        steps = config.num_steps
+        with ReferenceRunner(config, threads) as runner:
+            issue_set = free_set = None
+            if args.agreement:
+                issue_set, free_set = near_brick_sets(runner, args.agreement)
+            rng = np.random.default_rng(1)
+            for batch in batches:
+                # the timed actions: near-brick ones that start free, as in training late on
+                x = free_set if free_set is not None else near_brick_sets(runner, batch)[1]
+                x = np.resize(x, (batch, 7)) if len(x) != batch else x
+                x = x + rng.normal(scale=1e-4, size=x.shape).astype(np.float32)
+                compile_s, mjx_s, _ = time_mjx(rollout, x, args.repeats)
+                step_s, total_s = time_reference(runner, x, args.repeats)
+                record = dict(preset=preset, batch=batch, steps=steps, compile_s=compile_s,
+                              mjx_attempts_s=batch / mjx_s, mjx_steps_s=batch * steps / mjx_s,
+                              mujoco_attempts_s=batch / step_s,
+                              mujoco_steps_s=batch * steps / step_s,
+                              mujoco_total_attempts_s=batch / total_s,
+                              ratio=step_s / mjx_s)
+                if args.agreement and batch == batches[0]:
+                    for name, xs in (("issue", issue_set), ("free", free_set)):
+                        for key, value in agreement(rollout, runner, xs, batch).items():
+                            record[f"{name}_{key}"] = value
+                emit(record)
+    if args.pybullet:
+        from benchmarks import grasp_pybullet
+
+        config = dataclasses.replace(grasp.GraspConfig(), **PRESETS[presets[0]])
+        with ReferenceRunner(config, 1) as runner:
+            x = near_brick_sets(runner, args.pybullet_attempts)[1]
+            pb = grasp_pybullet.time_attempts(x, config)
+            _, ref_success, _ = runner(x)
+            start = time.perf_counter()
+            runner(x)
+            one_core = len(x) / (time.perf_counter() - start)
+        emit(dict(preset=presets[0], batch=len(x), steps=config.num_steps,
+                  pybullet_attempts_s=pb["attempts_s"], pybullet_success=pb["success_rate"],
+                  pybullet_agree_mujoco=float(np.mean(pb["success"] == ref_success)),
+                  mujoco_one_core_attempts_s=one_core))
+
+    print()
+    print("| preset | batch | steps | compile s | MJX att/s | MJX steps/s | MuJoCo att/s "
+          "(step) | MuJoCo att/s (total) | MJX/MuJoCo | agree issue | agree free | "
+          "success free (MJX/MuJoCo) |")
+    print("|---" * 12 + "|")
+    for r in rows:
+        if "mjx_attempts_s" not in r:
+            continue
+        agree_i = f"{r['issue_agree']:.3f}" if "issue_agree" in r else ""
+        agree_f = f"{r['free_agree']:.3f}" if "free_agree" in r else ""
+        succ = (f"{r['free_success_mjx']:.3f}/{r['free_success_mujoco']:.3f}"
+                if "free_success_mjx" in r else "")
+        print(f"| {r['preset']} | {r['batch']} | {r['steps']} | {r['compile_s']:.1f} | "
+              f"{r['mjx_attempts_s']:,.0f} | {r['mjx_steps_s']:,.0f} | "
+              f"{r['mujoco_attempts_s']:,.0f} | {r['mujoco_total_attempts_s']:,.0f} | "
+              f"{r['ratio']:.2f} | {agree_i} | {agree_f} | {succ} |")
+    for r in rows:
+        if "pybullet_attempts_s" in r:
+            print(f"\nPyBullet, one core: {r['pybullet_attempts_s']:.1f} attempts/s "
+                  f"(plain MuJoCo one core {r['mujoco_one_core_attempts_s']:.1f}); success "
+                  f"{r['pybullet_success']:.2f}, agreement with MuJoCo "
+                  f"{r['pybullet_agree_mujoco']:.2f} on {r['batch']} free near-brick actions")
+    print(f"\n# device: {device_name}; host threads: {threads}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
