@@ -47,6 +47,8 @@ PRESETS = {
     "dt5_it8_lean": dict(timestep=0.005, iterations=8, ls_iterations=8, use_stud_pairs=False,
                          finger_condim_floor=1),
     "dt5_it8_elliptic": dict(timestep=0.005, iterations=8, ls_iterations=8, cone="elliptic"),
+    "dt4_it8_tf32": dict(timestep=0.004, iterations=8, ls_iterations=8,
+                         matmul_precision="default"),
     "dt4_it8_cg": dict(timestep=0.004, iterations=8, ls_iterations=8, solver="cg"),
 }
 

@@ -128,6 +128,12 @@ def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
 
     def batch(x):
         rollout_obj._traces += 1
+        if config.matmul_precision == "default":
+            return outcomes(x)
+        with jax.default_matmul_precision(config.matmul_precision):
+            return outcomes(x)
+
+    def outcomes(x):
         x = jnp.asarray(x, f32)
         if x.ndim != 2 or x.shape[1] != 7:
             raise ValueError(f"actions must have shape (N, 7), got {x.shape}")

@@ -115,6 +115,8 @@ class GraspConfig:
     Reward (thesis §5.3): r = log(success_high or success_low) + log N(|mu_g - mu_t|; l, v).
     grasp3 (METHOD §5): the fixed pz, roll, pitch and gap.
     impl: MJX backend ("jax").
+    matmul_precision: jax.default_matmul_precision of the MJX rollout ("highest": true float32
+      products; "default": the backend's choice, TF32 on recent NVIDIA GPUs).
     """
 
     timestep: float = 0.004
@@ -125,7 +127,7 @@ class GraspConfig:
     ls_iterations: int = 8
     contact_timeconst: float = 0.0
     contact_dampratio: float = 1.0
-    contact_solimp: tuple = (0.95, 0.99, 0.001)
+    contact_solimp: tuple = (0.9, 0.95, 0.001)
     pad_friction: float = 1.0
     floor_friction: float = 0.5
     finger_condim_floor: int = 3
@@ -151,6 +153,7 @@ class GraspConfig:
     grasp3_pitch: float = 0.0
     grasp3_gap: float = 0.005
     impl: str = "jax"
+    matmul_precision: str = "highest"
 
     def __post_init__(self):
         def positive(name):
@@ -200,6 +203,9 @@ class GraspConfig:
                              f"got {self.grasp3_gap!r}")
         if not GRASP7_LOW[2] <= self.grasp3_pz <= GRASP7_HIGH[2]:
             raise ValueError(f"GraspConfig.grasp3_pz must lie in [0, 0.1], got {self.grasp3_pz!r}")
+        if self.matmul_precision not in ("default", "high", "highest"):
+            raise ValueError(f"GraspConfig.matmul_precision must be default, high or highest, "
+                             f"got {self.matmul_precision!r}")
         if self.impl != "jax":
             raise ValueError(f"GraspConfig.impl must be 'jax', got {self.impl!r}")
         # the finger servo with both fingers on the tendon: stiffness 2 kp per finger, mass

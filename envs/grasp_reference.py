@@ -24,7 +24,12 @@ __all__ = ["reference_rollout", "check_contacts", "ReferenceRunner"]
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
-def check_contacts(check: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray):
+def _check_ids(check: mujoco.MjModel):
+    return (check.geom("finger_left").id, check.geom("finger_right").id,
+            {check.geom("brick_body").id, check.geom("brick_studs").id})
+
+
+def check_contacts(check: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, ids=None):
     """Distances of the check pairs in configuration ``qpos`` (plain MuJoCo).
 
     Returns:
@@ -36,9 +41,7 @@ def check_contacts(check: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray)
     data.qvel[:] = 0.0
     mujoco.mj_fwdPosition(check, data)
     left = right = anything = np.inf
-    g_left = check.geom("finger_left").id
-    g_right = check.geom("finger_right").id
-    brick = {check.geom("brick_body").id, check.geom("brick_studs").id}
+    g_left, g_right, brick = ids or _check_ids(check)
     for i in range(data.ncon):
         con = data.contact[i]
         geoms = {int(con.geom1), int(con.geom2)}
@@ -65,6 +68,7 @@ class ReferenceRunner:
         self.nthread = nthread or os.cpu_count() or 1
         self.datas = [mujoco.MjData(self.sim) for _ in range(self.nthread)]
         self.check_data = mujoco.MjData(self.models.check)
+        self.check_ids = _check_ids(self.models.check)
         self.pool = mj_rollout.Rollout(nthread=self.nthread)
         self.last_rollout_seconds = 0.0
 
@@ -89,18 +93,18 @@ class ReferenceRunner:
         qpos0 = gm.start_qpos(pose, models.brick_qpos)
         pen = np.zeros(len(x), bool)
         for i in range(len(x)):
-            pen[i] = check_contacts(models.check, self.check_data, qpos0[i])[2] < \
+            pen[i] = check_contacts(models.check, self.check_data, qpos0[i], self.check_ids)[2] < \
                 -cfg.penetration_tol
         pose = np.where(pen[:, None], gm.PARKED_POSE[None], pose)
         qpos0 = gm.start_qpos(pose, models.brick_qpos)
         ctrl = gm.control_schedule(pose, gap, cfg, models.kp, models.kv, models.mount_mass)
+        # full physics state = (time, qpos, qvel, act, ...): a reset state with qpos set
         data = self.datas[0]
-        size = mujoco.mj_stateSize(models.sim, _STATE_SPEC)
-        state0 = np.zeros((len(x), size))
-        for i in range(len(x)):
-            mujoco.mj_resetData(models.sim, data)
-            data.qpos[:] = qpos0[i]
-            mujoco.mj_getState(models.sim, data, state0[i], _STATE_SPEC)
+        mujoco.mj_resetData(self.sim, data)
+        template = np.zeros(mujoco.mj_stateSize(self.sim, _STATE_SPEC))
+        mujoco.mj_getState(self.sim, data, template, _STATE_SPEC)
+        state0 = np.tile(template, (len(x), 1))
+        state0[:, 1:1 + self.sim.nq] = qpos0
         return x_safe, finite_in, pen, state0, np.ascontiguousarray(ctrl)
 
     def simulate(self, state0: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
@@ -122,7 +126,7 @@ class ReferenceRunner:
         right = np.zeros(n, bool)
         for i in range(n):
             if finite_state[i]:
-                dl, dr, _ = check_contacts(models.check, self.check_data, qpos[i])
+                dl, dr, _ = check_contacts(models.check, self.check_data, qpos[i], self.check_ids)
                 left[i] = dl < cfg.contact_tol
                 right[i] = dr < cfg.contact_tol
         lift = np.where(finite_state, qpos[:, 10] - models.brick_qpos[2], 0.0)
