@@ -20,9 +20,12 @@ grid-normalised q^(1/alpha) is ~1e-12 at alpha = 0.5 and 0.3 (float64, grid step
 0.005; tests/test_targets.py asserts < 1e-3).  ``gmm40`` has pairs of modes only 1.2 apart
 (unit covariances), where the approximation is off by TV 0.022 at alpha = 0.7 and 0.050 at
 alpha = 0.5, so its tempered reference is the exact q^(1/alpha) normalised on a
-``reference_grid``^2 grid of the box ("grid" reference, default 1024^2: cells of 0.098 against
-a tempered standard deviation of 0.71 at alpha = 0.5; log-density exact up to the
-quadrature of log Z, samples drawn cell-wise with uniform jitter inside the cell).
+``reference_grid``^2 grid of the box ("grid" reference, default 1024^2: cells of h = 0.098
+against a tempered standard deviation s = 0.71 at alpha = 0.5).  Its log-density is exact up
+to the midpoint quadrature of log Z (spectrally small for Gaussians at h/s = 0.14); its
+samples pick a cell by mass and a uniform point inside it, which flattens the density within
+a cell (TV ~ 0.1 h/s per dimension) but moves smooth expectations only at O(h^2): the
+forward KL and the MMD (bandwidth ~ 40 >> h) computed from them are accurate.
 
 ``planar`` (thesis §6.3): x are the n relative joint angles of a planar arm of total length
 3, r(x) = log N(tip(x); (2, 0), 0.1 I) [+ log N(x; 0, diag(1, 0.04, ..., 0.04))].  Its
@@ -174,7 +177,8 @@ def mixture_sample(key: Array, n: int, means: Array, chols: Array,
 
     One uniform draw u (n, D + 1) feeds both the component, floor(K u_0), and the normals,
     Phi^-1(u_1..D) (what jax.random.normal does internally): one random-bits kernel to
-    compile instead of three.
+    compile instead of three.  u is kept in [1e-7, 1 - 1e-7], which cuts the normals at
+    5.2 standard deviations (mass 2e-7).
     """
     num, dim = means.shape
     u = jax.random.uniform(key, (n, dim + 1), jnp.float32, minval=1e-7, maxval=1.0 - 1e-7)

@@ -49,10 +49,22 @@ __all__ = [
 def mahalanobis_sq(x: Array, means: Array, precisions: Array) -> Array:
     """Squared Mahalanobis distances (N, K): (x_n - mu_k)^T P_k (x_n - mu_k).
 
-    x: (N, D), means: (K, D), precisions: (K, D, D).
+    x: (N, D), means: (K, D), precisions: (K, D, D).  For D <= 8 the quadratic form is
+    summed term by term over (N, K) arrays, so no (N, K, D) difference tensor is built
+    (a 1024^2 grid against 40 components stays at one (N, K) buffer).
     """
-    diff = jnp.asarray(x, jnp.float32)[:, None, :] - means[None, :, :]
-    return jnp.einsum("nki,kij,nkj->nk", diff, precisions, diff)
+    x = jnp.asarray(x, jnp.float32)
+    dim = x.shape[-1]
+    if dim > 8:
+        diff = x[:, None, :] - means[None, :, :]
+        return jnp.einsum("nki,kij,nkj->nk", diff, precisions, diff)
+    diffs = [x[:, None, i] - means[None, :, i] for i in range(dim)]
+    d2 = 0.0
+    for i in range(dim):
+        d2 = d2 + precisions[None, :, i, i] * diffs[i] ** 2
+        for j in range(i + 1, dim):
+            d2 = d2 + (precisions[None, :, i, j] + precisions[None, :, j, i]) * diffs[i] * diffs[j]
+    return d2
 
 
 def assign_components(x: Array, means: Array, precisions: Array,

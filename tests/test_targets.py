@@ -159,11 +159,11 @@ def test_tempered_components_match_grid_normalised_power(name):
     """The separated-modes tempering is within TV 1e-3 of grid-normalised q^(1/alpha)."""
     target = envs.make_target(name)
     means, covs = REFS[name]()
-    if name == "gmm":
-        h = 0.025
+    if name == "gmm":  # smallest tempered std: sqrt(0.05 * 0.3) = 0.12
+        h = 0.04
         pts = _np_grid(target.low, target.high, h)
-    else:
-        h = 0.005
+    else:  # smallest tempered std: 0.024
+        h = 0.008
         pts = _mode_windows(means, 0.9, h)
     tempered = jax.jit(target.info["tempered_log_prob"])
     for alpha in (0.5, 0.3):
