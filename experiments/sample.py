@@ -87,17 +87,40 @@ def success_fn(target) -> Callable | None:
     return None
 
 
-def _batched(fn: Callable, x: np.ndarray, batch: int) -> np.ndarray:
-    """fn over x in fixed-size batches (the last padded), so fn compiles once."""
+def outcome_fn(target) -> Callable:
+    """x (N, D) -> (reward (N,), success (N,) bool or None), one simulation for grasps."""
+    if target.name in ("grasp3", "grasp7"):
+        rollout, to7 = target.info["rollout"], target.info["to_grasp7"]
+
+        def grasp(x):
+            r, ok, _ = rollout(to7(jnp.asarray(x, jnp.float32)))
+            return r, ok
+
+        return grasp
+    reward = jax.jit(target.reward)
+    succ = success_fn(target)
+    succ = jax.jit(succ) if succ is not None else None
+    return lambda x: (reward(x), succ(x) if succ is not None else None)
+
+
+def _batched(fn: Callable, x: np.ndarray, batch: int):
+    """fn over x in fixed-size batches (the last padded), so fn compiles once.
+
+    fn returns an array or a tuple of arrays (or None entries); so does this.
+    """
     n = x.shape[0]
-    out = []
+    parts = []
     for i in range(0, n, batch):
         part = x[i:i + batch]
         pad = batch - part.shape[0]
         if pad:
             part = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
-        out.append(np.asarray(fn(jnp.asarray(part)))[:batch - pad])
-    return np.concatenate(out) if out else np.zeros((0,))
+        out = fn(jnp.asarray(part))
+        single = not isinstance(out, tuple)
+        out = (out,) if single else out
+        parts.append([None if o is None else np.asarray(o)[:batch - pad] for o in out])
+    joined = tuple(None if p[0] is None else np.concatenate(p) for p in zip(*parts))
+    return joined[0] if single else joined
 
 
 def importance_ranking(reward: np.ndarray, log_prob: np.ndarray, seed: int = 0):
@@ -173,10 +196,12 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
     x_np = arrays["x"]
 
     succ = success_fn(target) if reevaluate else None
+    batch = min(eval_batch, num_samples)  # one batch size for every simulation: one compile
     if reevaluate:
-        arrays["reward"] = _batched(jax.jit(target.reward), x_np, min(eval_batch, num_samples)).astype(np.float32)
-        if succ is not None:
-            arrays["success"] = _batched(succ, x_np, min(eval_batch, num_samples)).astype(bool)
+        reward, success = _batched(outcome_fn(target), x_np, batch)
+        arrays["reward"] = reward.astype(np.float32)
+        if success is not None:
+            arrays["success"] = success.astype(bool)
         log(f"re-evaluated {num_samples} samples: mean reward {arrays['reward'].mean():.4g}" + (
             f", success rate {arrays['success'].mean():.3f}" if "success" in arrays else ""))
 
@@ -190,7 +215,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         for name, idx in (("surrogate", by_sur), ("debiased", by_deb)):
             if succ is not None:
                 rate = retry_success(succ, x_np[idx], target.low, target.high, retries=retries, noise=retry_noise,
-                                     seed=seed + 1, batch=min(eval_batch, top_k * retries))
+                                     seed=seed + 1, batch=batch)
                 arrays[f"top_{name}_retry_success"] = rate.astype(np.float32)
             else:
                 rate = np.full(top_k, np.nan)

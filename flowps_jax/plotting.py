@@ -110,7 +110,7 @@ def plot_density_pair(target_log_fn: ArrayFn, policy_log_fn: ArrayFn, low, high,
     """
     tgt, extent = density_grid(target_log_fn, low, high, resolution)
     pol, _ = density_grid(policy_log_fn, low, high, resolution)
-    fig = Figure(figsize=(9.0, 4.2), dpi=100)
+    fig = Figure(figsize=(9.0, 4.2), dpi=100, layout="constrained")
     axes = fig.subplots(1, 2)
     _density_image(axes[0], tgt, extent, titles[0])
     _density_image(axes[1], pol, extent, titles[1])
@@ -171,7 +171,7 @@ def plot_planar_postures(target_x, target_reward, policy_x, policy_reward, path,
     """
     tx, tr = np.asarray(target_x)[:max_postures], np.asarray(target_reward, np.float64)[:max_postures]
     px, pr = np.asarray(policy_x)[:max_postures], np.asarray(policy_reward, np.float64)[:max_postures]
-    fig = Figure(figsize=(11.0, 4.6), dpi=100)
+    fig = Figure(figsize=(11.0, 4.6), dpi=100, layout="constrained")
     axes = fig.subplots(1, 2)
     _postures(fig, axes[0], tx, tr, total_length, goal, "target")
     _postures(fig, axes[1], px, pr, total_length, goal, "policy")
