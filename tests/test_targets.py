@@ -223,6 +223,15 @@ def test_mixture_evaluate_on_exact_tempered_samples(name):
     assert float(out["emc"]) > 0.97
     assert abs(float(out["mmd2"])) < 5e-3
     assert abs(float(out["forward_kl"]) - kl_ref) < 0.03
+    if name == "gmm40":  # a sweep vmaps evaluate over (key, x, alpha): batched == one by one
+        keys = jax.random.split(jax.random.key(10), 2)
+        xs, alphas = jnp.stack([x, 1.1 * x]), jnp.array([0.5, 1.0], jnp.float32)
+        batched = jax.jit(jax.vmap(lambda k, y, a: target.evaluate(k, y, log_p, a)))(
+            keys, xs, alphas)
+        for i in range(2):
+            single = evaluate(keys[i], xs[i], log_p, alphas[i])
+            for key, value in single.items():
+                np.testing.assert_allclose(batched[key][i], value, rtol=1e-5, atol=1e-6)
 
 
 # ------------------------------------------------------------------------------ planar
@@ -341,3 +350,4 @@ def test_mcmc_and_importance_references_match_the_grid_on_two_links():
     assert abs(imp.rate - exact) < 4 * imp.stderr
     with pytest.raises(ValueError, match="alpha"):
         M.run_mcmc(jax.random.key(0), alpha=0.0)
+
