@@ -18,6 +18,7 @@ the speed-up of the run times; results go into benchmarks/sweep.md.
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 
@@ -85,8 +86,8 @@ def main(argv):
                for i in range(g) for a, b in zip(jax.tree.leaves(v_states.flow_params),
                                                 jax.tree.leaves(s_params[i])))
     dev = jax.devices()[0]
-    device = f"{jax.device_count()} x {dev.device_kind}" + (f" ({platform.processor() or 'cpu'})"
-                                                            if dev.platform == "cpu" else "")
+    device = (f"CPU, {os.cpu_count()} cores ({platform.machine()})" if dev.platform == "cpu"
+              else f"{jax.device_count()} x {dev.device_kind}")
     print(f"\n{g} configurations x {epochs} epochs x batch {batch} ({cfg.flow}, {cfg.num_layers} layers, "
           f"width {cfg.hidden}); jax {jax.__version__}; max |params vmapped - sequential| = {diff:.2e}\n")
     print("| device | mode | first call (compile + run) s | run s | epochs/s (all configs) |")

@@ -20,9 +20,10 @@ and beside it ``samples.png`` (the figure of the target, e.g. grasp3's 20 yaw sl
 With ``--top_k`` K (and ``--reevaluate``) two rankings of the N samples are compared:
 
 * by surrogate (the thesis's, §6.4): the K largest s·f(x); biased where f overrates;
-* de-biased: the K most frequent among N importance resamples with self-normalised
-  weights w_i ∝ exp(r(x_i)) / p(x_i) (the true re-evaluated reward, so the resampled set
-  follows the target q̃ = exp r rather than the policy), ties broken by r.
+* de-biased: the true re-evaluated reward r(x) instead of the surrogate, over the
+  samples that survive N importance resamples with self-normalised weights
+  w_i ∝ exp(r(x_i)) / p(x_i) (so the candidates follow the target q̃ = exp r rather
+  than the policy): the K resampled samples of largest r.
 
 Every top sample is re-tried ``--retries`` (10) times under small pose noise (Gaussian,
 standard deviation ``--retry_noise`` x the box width per dimension, clipped to the box);
@@ -126,16 +127,19 @@ def _batched(fn: Callable, x: np.ndarray, batch: int):
 def importance_ranking(reward: np.ndarray, log_prob: np.ndarray, seed: int = 0):
     """De-biased ranking: (order, counts, ess) from N importance resamples, w ∝ exp(r) / p.
 
-    order sorts the samples by resample count (descending), ties by reward; ess is the
+    The samples drawn at least once by sampling-importance-resampling (a set that
+    follows the target q̃ = exp r, not the policy p) come first, sorted by their true
+    reward r (ties: by count); the samples never drawn follow, sorted by r. ess is the
     effective sample size (Σw)² / Σw² of the weights.
     """
-    logw = np.asarray(reward, np.float64) - np.asarray(log_prob, np.float64)
+    reward = np.asarray(reward, np.float64)
+    logw = reward - np.asarray(log_prob, np.float64)
     logw = np.where(np.isfinite(logw), logw, -np.inf)
     w = np.exp(logw - np.max(logw))
     w /= w.sum()
     rng = np.random.default_rng(seed)
     counts = np.bincount(rng.choice(len(w), size=len(w), p=w), minlength=len(w))
-    order = np.lexsort((-np.asarray(reward, np.float64), -counts))
+    order = np.lexsort((-counts, -reward, counts == 0))
     return order, counts, float(1.0 / np.sum(w ** 2))
 
 

@@ -162,7 +162,8 @@ def _postures(fig, ax, x, reward, total_length, goal, title):
 
 def plot_planar_postures(target_x, target_reward, policy_x, policy_reward, path, *,
                          total_length: float = 3.0, goal: Sequence[float] = (2.0, 0.0),
-                         max_postures: int = 400, suptitle: str | None = None) -> str:
+                         max_postures: int = 400, suptitle: str | None = None,
+                         titles: Sequence[str] = ("target", "policy")) -> str:
     """Planar-arm postures coloured by reward: target samples beside policy samples (Figs 6.9, 6.10).
 
     Warm colours and opaque lines are high rewards r(x); as in the thesis each panel
@@ -173,8 +174,8 @@ def plot_planar_postures(target_x, target_reward, policy_x, policy_reward, path,
     px, pr = np.asarray(policy_x)[:max_postures], np.asarray(policy_reward, np.float64)[:max_postures]
     fig = Figure(figsize=(11.0, 4.6), dpi=100, layout="constrained")
     axes = fig.subplots(1, 2)
-    _postures(fig, axes[0], tx, tr, total_length, goal, "target")
-    _postures(fig, axes[1], px, pr, total_length, goal, "policy")
+    _postures(fig, axes[0], tx, tr, total_length, goal, titles[0])
+    _postures(fig, axes[1], px, pr, total_length, goal, titles[1])
     if suptitle:
         fig.suptitle(suptitle)
     return _save(fig, path)
@@ -353,7 +354,9 @@ def plot_policy(target, policy_log_fn: ArrayFn | None, policy_x: np.ndarray, pat
         info = getattr(target, "info", None) or {}
         total = float(info["link_length"]) * int(info["n_links"]) if "link_length" in info else 3.0
         goal = tuple(np.asarray(info.get("goal", (2.0, 0.0)), np.float64))
-        return plot_planar_postures(tx, tr, policy_x, pr, path, total_length=total, goal=goal, suptitle=suptitle)
+        return plot_planar_postures(tx, tr, policy_x, pr, path, total_length=total, goal=goal, suptitle=suptitle,
+                                    titles=(f"target $\\tilde q^{{1/\\alpha}}$, α={alpha:g} (importance-resampled)",
+                                            "policy"))
     if name == "grasp3":
         return plot_yaw_slices(policy_x, low, high, path, suptitle=suptitle)
     if target.dim == 2 and policy_log_fn is not None:

@@ -278,4 +278,8 @@ def test_importance_ranking():
     order, counts, ess = sample_mod.importance_ranking(reward, log_prob, seed=0)
     w = np.exp(reward - log_prob - np.max(reward - log_prob))
     w /= w.sum()
-    assert counts.sum() == 4 and order[0] == 3 and np.isclose(ess, 1.0 / np.sum(w ** 2))
+    assert counts.sum() == 4 and counts[3] == 4 and np.isclose(ess, 1.0 / np.sum(w ** 2))
+    np.testing.assert_array_equal(order, [3, 1, 2, 0])  # resampled first, then by true reward
+    order, counts, _ = sample_mod.importance_ranking(np.array([3.0, 2.0, 1.0]), np.log(np.ones(3) / 3), seed=1)
+    drawn = order[: np.count_nonzero(counts)]
+    assert list(drawn) == sorted(drawn, key=lambda i: -[3.0, 2.0, 1.0][i])
