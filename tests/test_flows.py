@@ -138,32 +138,37 @@ def _distribution_checks(kind):
   flow, p_a = _flow_and_params(kind, dim)
   special = jnp.asarray(_special_points(dim, BOUND, SMALL["num_bins"]))
 
+  n, key = 256, jax.random.key(8)
+
+  def loss_of(x, log_p):
+    return jnp.mean(log_p, -1) + 0.01 * jnp.mean(jnp.sum(x**2, -1), -1)
+
   def loss(params):
-    x, log_p = flow.sample_and_log_prob(params, jax.random.key(8), 256)
-    return jnp.mean(log_p) + 0.01 * jnp.mean(jnp.sum(x**2, -1))
+    return loss_of(*flow.sample_and_log_prob(params, key, n))
 
   @jax.jit
   def run(p_a, p_b, direction, x):
-    stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), p_a, p_b)
-    key = jax.random.key(5)
+    # Four parameter sets: p_a, p_b and p_a +- eps * direction (central
+    # difference of the loss), sampled under vmap and one by one (lax.map).
+    eps = 1e-2
+    sets = jax.tree.map(
+        lambda a, b, d: jnp.stack([a, b, a + eps * d, a - eps * d]),
+        p_a, p_b, direction)
     out = {}
-    # vmap over the two parameter sets against one by one (lax.map).
     out["vmap_x"], out["vmap_lp"] = jax.vmap(
-        flow.sample_and_log_prob, (0, None, None))(stacked, key, 20)
+        flow.sample_and_log_prob, (0, None, None))(sets, key, n)
     out["single_x"], out["single_lp"] = jax.lax.map(
-        lambda p: flow.sample_and_log_prob(p, key, 20), stacked)
+        lambda p: flow.sample_and_log_prob(p, key, n), sets)
     out["x"], out["log_p"] = out["single_x"][0], out["single_lp"][0]
     # log_prob at fixed points x, and at the first parameter set's samples.
-    pts = jnp.concatenate([x, out["single_x"][0]])
-    out["vmap_lpx"] = jax.vmap(flow.log_prob, (0, None))(stacked, pts)
-    out["single_lpx"] = jax.lax.map(lambda p: flow.log_prob(p, pts), stacked)
+    pts = jnp.concatenate([x, out["single_x"][0, :20]])
+    two = jax.tree.map(lambda a: a[:2], sets)
+    out["vmap_lpx"] = jax.vmap(flow.log_prob, (0, None))(two, pts)
+    out["single_lpx"] = jax.lax.map(lambda p: flow.log_prob(p, pts), two)
     out["log_prob"] = out["single_lpx"][0, 20:]
-    # Reparameterised gradient against a central difference along a direction.
+    # Reparameterised gradient against the central difference.
     grad = jax.grad(loss)(p_a)
-    eps = 1e-2
-    shifted = jax.tree.map(lambda p, d: p + jnp.array([eps, -eps]).reshape(
-        (2,) + (1,) * p.ndim) * d, p_a, direction)
-    loss_pm = jax.vmap(loss)(shifted)
+    loss_pm = loss_of(out["vmap_x"][2:], out["vmap_lp"][2:])
     out["fd"] = (loss_pm[0] - loss_pm[1]) / (2 * eps)
     out["ad"] = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad),
                                                    jax.tree.leaves(direction)))
@@ -190,8 +195,8 @@ def _distribution_checks(kind):
 def test_sample_and_log_prob_agree(kind):
   """log_p of sample_and_log_prob (forward pass) equals log_prob (inverse pass)."""
   out = _distribution_checks(kind)
-  assert out["x"].shape == (20, 3) and out["log_p"].shape == (20,)
-  np.testing.assert_allclose(out["log_prob"], out["log_p"], atol=2e-4)
+  assert out["x"].shape == (256, 3) and out["log_p"].shape == (256,)
+  np.testing.assert_allclose(out["log_prob"], out["log_p"][:20], atol=2e-4)
 
 
 @pytest.mark.parametrize("kind", FLOW_KINDS)
@@ -203,7 +208,7 @@ def test_vmap_over_two_parameter_sets(kind):
                              rtol=1e-5)
   np.testing.assert_allclose(out["vmap_lpx"], out["single_lpx"], atol=1e-4,
                              rtol=1e-5)
-  # The two parameter sets really differ.
+  # The parameter sets really differ.
   assert float(jnp.max(jnp.abs(out["vmap_lpx"][0] - out["vmap_lpx"][1]))) > 1e-3
 
 
@@ -431,7 +436,8 @@ def test_scalar_spline_gradients_finite_at_knots(kind):
 
 
 def _quadratic_reference(params, t):
-  """Float64 numpy CDF and pdf of the Müller et al. quadratic spline on [0, 1]."""
+  """Float64 numpy CDF and pdf on [0, 1] of the Müller et al. quadratic spline,
+  written from the formulas (vertex normalisation, lerp pdf, quadratic CDF)."""
   params = np.asarray(params, np.float64)
   k = (params.size - 1) // 2
   w = np.exp(params[:k] - params[:k].max())
@@ -440,14 +446,11 @@ def _quadratic_reference(params, t):
   v = ev / np.sum((ev[:-1] + ev[1:]) / 2 * w)
   v = (1 - qs.MIN_DENSITY) * v + qs.MIN_DENSITY
   edges = np.concatenate([[0.0], np.cumsum(w)])
-  cdf, pdf = np.empty_like(t), np.empty_like(t)
-  for i, ti in enumerate(t):
-    b = min(int(np.searchsorted(edges, ti, side="right")) - 1, k - 1)
-    alpha = (ti - edges[b]) / w[b]
-    below = sum((v[j] + v[j + 1]) / 2 * w[j] for j in range(b))
-    cdf[i] = (alpha**2 / 2 * (v[b + 1] - v[b]) * w[b] + alpha * v[b] * w[b]
-              + below)
-    pdf[i] = v[b] + alpha * (v[b + 1] - v[b])
+  below = np.concatenate([[0.0], np.cumsum((v[:-1] + v[1:]) / 2 * w)])
+  b = np.minimum(np.searchsorted(edges, t, side="right") - 1, k - 1)
+  alpha = (t - edges[b]) / w[b]
+  cdf = alpha**2 / 2 * (v[b + 1] - v[b]) * w[b] + alpha * v[b] * w[b] + below[b]
+  pdf = v[b] + alpha * (v[b + 1] - v[b])
   return cdf, pdf
 
 

@@ -1,0 +1,131 @@
+"""Pre-training a flow to the uniform distribution on a box (thesis §6.1.1, §4.5).
+
+Before policy search the flow is fitted to U(B), B = [low, high] (METHOD.md §2), so
+that exploration starts wide. The default objective is maximum likelihood:
+
+    "forward_kl":  L(theta) = -E_{x ~ U(B)} [ log p(x; theta) ]
+                            = KL(U || p_theta) + log vol(B),   vol(B) = prod (high - low),
+
+with fresh uniform samples every step. The alternative
+
+    "reverse_kl":  L(theta) = E_{u ~ N(0, I)} [ log p(T_theta(u); theta) ]
+                            = KL(p_theta || U) - log vol(B)   (if p_theta lives in B),
+
+maximises the flow's entropy with reparameterised samples. It is meant for spline
+flows whose [-b, b]^D is mapped onto B (``box=(low, high)``, or B = [-b, b]^D), which
+put all their mass in B except the base's tails beyond b (~1e-23 for b = 10). It
+exists because the piecewise-linear spline's log-det is piecewise constant with knots
+that move with the parameters: log p(x; theta) at a fixed x jumps when a knot crosses
+x, so pathwise maximum-likelihood gradients miss those jumps and drift (measured: the
+ML fit of ``linear_spline`` diverges after ~100 steps); in the sampling direction the
+first layer's bins are fixed in base space and the fit converges.
+
+Adam (optax); the whole fit is one jitted ``lax.scan`` over steps.
+``kl_from_uniform`` estimates the remaining KL(U || p) in nats by Monte Carlo,
+KL = -log vol(B) - E_U[log p]; it is >= 0 up to sampling error, and 0 only for
+p = U(B).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from flowps_jax.flows import Flow
+
+Params = Any
+
+
+def _box(low, high):
+  low = jnp.asarray(low, jnp.float32)
+  high = jnp.asarray(high, jnp.float32)
+  return low, high, jnp.sum(jnp.log(high - low))
+
+
+def _uniform(key, low, high, n):
+  return low + (high - low) * jax.random.uniform(key, (n,) + low.shape,
+                                                 jnp.float32)
+
+
+OBJECTIVES = ("forward_kl", "reverse_kl")
+
+
+def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
+                     high: jax.Array, *, steps: int = 2000,
+                     batch_size: int = 1024,
+                     learning_rate: float | jax.Array = 1e-3,
+                     objective: str = "forward_kl"):
+  """Fits ``flow`` to U([low, high]) (maximum likelihood by default).
+
+  Args:
+    flow: a ``Flow`` (static).
+    params: its initial parameters (e.g. ``flow.init(key)``).
+    key: PRNG key for the uniform samples.
+    low, high: (D,) box corners.
+    steps: Adam steps (static).
+    batch_size: uniform samples per step (static).
+    learning_rate: Adam step size; may be traced (vmap over learning rates).
+    objective: "forward_kl" (maximum likelihood) or "reverse_kl" (entropy; spline
+      flows only, see the module docstring).
+
+  Returns:
+    (params, losses): fitted parameters and the per-step loss (steps,), for
+    "forward_kl" the negative log-likelihood (minus log vol(B): KL(U || p)), for
+    "reverse_kl" E_p[log p] (plus log vol(B): KL(p || U)).
+
+  Raises:
+    ValueError for an unknown objective, "reverse_kl" with the affine flow (its
+    support is all of R^D), or steps / batch_size < 1.
+  """
+  if objective not in OBJECTIVES:
+    raise ValueError(
+        f"unknown objective={objective!r}; expected one of {OBJECTIVES}")
+  if objective == "reverse_kl" and flow.kind == "affine":
+    raise ValueError(
+        "objective='reverse_kl' needs a flow supported in the box (a spline "
+        f"flow); got flow.kind={flow.kind!r}")
+  if steps < 1 or batch_size < 1:
+    raise ValueError(
+        f"steps and batch_size must be >= 1, got steps={steps}, "
+        f"batch_size={batch_size}")
+  return _pretrain(flow, params, key, low, high, learning_rate,
+                   steps=steps, batch_size=batch_size, objective=objective)
+
+
+@functools.partial(jax.jit,
+                   static_argnames=("flow", "steps", "batch_size", "objective"))
+def _pretrain(flow, params, key, low, high, learning_rate, *, steps, batch_size,
+              objective):
+  low, high, _ = _box(low, high)
+  optimizer = optax.adam(learning_rate)
+
+  def loss_fn(p, step_key):
+    if objective == "reverse_kl":
+      _, log_p = flow.sample_and_log_prob(p, step_key, batch_size)
+      return jnp.mean(log_p)
+    x = _uniform(step_key, low, high, batch_size)
+    return -jnp.mean(flow.log_prob(p, x))
+
+  def step(carry, step_key):
+    p, opt_state = carry
+    loss, grads = jax.value_and_grad(loss_fn)(p, step_key)
+    updates, opt_state = optimizer.update(grads, opt_state, p)
+    return (optax.apply_updates(p, updates), opt_state), loss
+
+  keys = jax.random.split(key, steps)
+  (params, _), losses = jax.lax.scan(step, (params, optimizer.init(params)),
+                                     keys)
+  return params, losses
+
+
+@functools.partial(jax.jit, static_argnames=("flow", "num_samples"))
+def kl_from_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
+                    high: jax.Array, num_samples: int = 100_000) -> jax.Array:
+  """Monte Carlo KL(U(B) || p) = -log vol(B) - E_U[log p(x)], in nats (scalar)."""
+  low, high, log_vol = _box(low, high)
+  x = _uniform(key, low, high, num_samples)
+  return -log_vol - jnp.mean(flow.log_prob(params, x))
