@@ -129,7 +129,8 @@ def _check_box(box: Any, dim: int):
 
 def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
               num_bins: int = 8, bound: Any = 10.0, depth: int = 2,
-              box: Any = None, seed: int = 0) -> Flow:
+              box: Any = None, seed: int = 0,
+              scan_unroll: int | bool = 1) -> Flow:
   """Builds a coupling flow on R^dim.
 
   Args:
@@ -145,6 +146,8 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
     box: optional (low, high), arrays (D,): appends x -> (low + high) / 2 +
       (high - low) / (2 b) * x, mapping [-b, b]^D onto the box.
     seed: static seed of the masks' random splits and the affine permutations.
+    scan_unroll: ``unroll`` of the layers' ``lax.scan`` (1: one traced layer,
+      compile time flat in num_layers; True: fully unrolled, like a Python loop).
 
   Raises:
     ValueError naming the bad argument.
@@ -157,6 +160,8 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
   num_bins = _check_int("num_bins", num_bins, 2)
   depth = _check_int("depth", depth, 0)
   seed = _check_int("seed", seed, 0)
+  if not isinstance(scan_unroll, bool):
+    scan_unroll = _check_int("scan_unroll", scan_unroll, 1)
   bound_np = _check_bound(bound, dim)
   box_np = None if box is None else _check_box(box, dim)
 
@@ -201,7 +206,7 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
   def bijector(params: Params) -> distrax.Bijector:
     stacked = dict(params)
     stacked.update({k: jnp.asarray(v) for k, v in constants.items()})
-    chain = ScanChain(make_layer, stacked)
+    chain = ScanChain(make_layer, stacked, unroll=scan_unroll)
     if box_np is None:
       return chain
     box_map = distrax.Block(

@@ -6,7 +6,9 @@ length L (layer parameters created with ``jax.vmap`` over init, plus per-layer
 constants such as masks and permutations), and ``make_layer`` builds one distrax
 bijector from one slice. The forward pass scans over layers 0..L-1, the inverse scans
 in reverse, each accumulating log|det J|. The layer is traced once, so compile time
-does not grow with L (flowjax does the same with equinox).
+does not grow with L (flowjax does the same with equinox). ``unroll`` is passed to
+``lax.scan``; ``unroll=True`` traces every layer, i.e. the program of a Python loop
+(benchmarks/flows.py compares the two).
 """
 
 from __future__ import annotations
@@ -22,10 +24,11 @@ class ScanChain(distrax.Bijector):
   """event_ndims 1 bijector: a scanned stack of layers."""
 
   def __init__(self, make_layer: Callable[[Any], distrax.Bijector],
-               stacked: Any):
+               stacked: Any, unroll: int | bool = 1):
     super().__init__(event_ndims_in=1)
     self._make_layer = make_layer
     self._stacked = stacked
+    self._unroll = unroll
 
   @property
   def num_layers(self) -> int:
@@ -43,7 +46,7 @@ class ScanChain(distrax.Bijector):
 
     logdet0 = jnp.zeros(x.shape[:-1], x.dtype)
     (z, logdet), _ = jax.lax.scan(step, (x, logdet0), self._stacked,
-                                  reverse=inverse)
+                                  reverse=inverse, unroll=self._unroll)
     return z, logdet
 
   def forward_and_log_det(self, x: jax.Array):
