@@ -49,7 +49,7 @@ def main(argv):
     batch = FLAGS.batch or (128 if quick else 2000)
     sizes = dict(num_layers=2, hidden=32, surrogate_hidden=(32, 32), buffer_size=64) if quick else {}
     cfg = configs.validate(configs.RunConfig(target="gmm", flow="rq_spline", batch=batch, decay_epochs=epochs / 2,
-                                             epochs=epochs, **sizes))
+                                             epochs=epochs, pretrain_steps=0, **sizes))
     built = configs.build(cfg)
     grid = sweep_lib.make_grid(built.hyper, list(range(FLAGS.seeds)), {"beta": [0.5, 1.0, 10.0, 20.0]})
     g = grid.size

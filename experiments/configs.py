@@ -82,7 +82,7 @@ class RunConfig:
     buffer_size: int = _f(256, "replay buffer size M")
     surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
     unscale: bool = _f(False, "use sigma * f in the loss (non-sparse targets, thesis 6.1)")
-    pretrain_steps: int = _f(0, "maximum-likelihood steps fitting the flow to the uniform on the box")
+    pretrain_steps: int = _f(500, "maximum-likelihood steps fitting the flow to the uniform on the box (0: none)")
     # traced hyperparameters (Hyper)
     alpha_start: float = _f(0.9, "entropy weight at epoch 0")
     alpha_end: float = _f(0.5, "entropy weight after the decay")
@@ -114,8 +114,8 @@ class RunConfig:
 
 
 MAIN_JOB_NOTE = (
-    "defaults = the README main job: gmm, rq_spline flow (4 layers, width 64), batch 2000, "
-    "I = 12, alpha 0.9 -> 0.5 over 1500 epochs, 2500 epochs"
+    "defaults = the README main job: gmm, rq_spline flow (4 layers, width 64) pre-trained on the uniform "
+    "(500 steps), batch 2000, I = 12, alpha 0.9 -> 0.5 over 1500 epochs, beta 1, 2500 epochs"
 )
 
 _POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "buffer_size", "epochs",

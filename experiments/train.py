@@ -1,6 +1,10 @@
 """Train a flow policy on a black-box target (thesis Algorithm 1, §4.5).
 
     python -m experiments.train                      # the README main job (gmm, ~5 min on 2 cores)
+
+The defaults are the main job: gmm, an rq_spline flow (4 coupling layers, width 64)
+pre-trained for 500 steps on the uniform over the box, batch 2,000, 12 inner
+iterations, α 0.9 -> 0.5 over 1,500 epochs, β = 1 afterwards, 2,500 epochs.
     python -m experiments.train --target=planar --target_kwargs=n_links=7,prior=True \\
         --epochs=10000 --decay_epochs=2000 --alpha_start=1.0 --workdir=runs/planar7
 

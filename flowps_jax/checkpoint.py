@@ -152,7 +152,8 @@ class Checkpointer:
             restored = self._manager.restore(step, args=ocp.args.Composite(**{CONFIG: ocp.args.JsonRestore()}))
             config = restored[CONFIG]
         except Exception as err:  # orbax raises many kinds; all mean "unreadable"
-            raise CheckpointError(f"config of checkpoint {self.directory}/{step} is unreadable ({_one_line(err)})") from None
+            raise CheckpointError(
+                f"config of checkpoint {self.directory}/{step} is unreadable ({_one_line(err)})") from None
         if not isinstance(config, dict):
             raise CheckpointError(f"config of checkpoint {self.directory}/{step} is not a JSON object")
         return config
@@ -174,11 +175,13 @@ class Checkpointer:
             )
             state = restored[STATE]
         except Exception as err:
-            raise CheckpointError(f"state of checkpoint {self.directory}/{step} is unreadable ({_one_line(err)})") from None
+            raise CheckpointError(
+                f"state of checkpoint {self.directory}/{step} is unreadable ({_one_line(err)})") from None
         want = jax.tree.structure(abstract_state)
         got = jax.tree.structure(state)
         if want != got:
-            raise CheckpointError(f"state of checkpoint {self.directory}/{step} has another structure than the trainer's")
+            raise CheckpointError(
+                f"state of checkpoint {self.directory}/{step} has another structure than the trainer's")
         for a, b in zip(jax.tree.leaves(abstract_state), jax.tree.leaves(state)):
             if a.shape != b.shape or a.dtype != b.dtype:
                 raise CheckpointError(

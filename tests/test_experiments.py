@@ -28,7 +28,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 TINY_FLAGS = ["--flow=affine", "--num_layers=2", "--hidden=8", "--surrogate_hidden=8", "--batch=32",
               "--inner_iters=2", "--buffer_size=16", "--decay_epochs=20", "--eval_samples=64", "--plot_samples=64",
-              "--progress=false"]
+              "--pretrain_steps=0", "--progress=false"]
 # 40 chunks of 5 epochs and 20 checkpoints: a kill after the first one lands mid-run
 RUN_FLAGS = TINY_FLAGS + ["--epochs=200", "--chunk=5", "--checkpoint_every=10"]
 
@@ -283,3 +283,25 @@ def test_importance_ranking():
     order, counts, _ = sample_mod.importance_ranking(np.array([3.0, 2.0, 1.0]), np.log(np.ones(3) / 3), seed=1)
     drawn = order[: np.count_nonzero(counts)]
     assert list(drawn) == sorted(drawn, key=lambda i: -[3.0, 2.0, 1.0][i])
+
+
+def test_plotting_geometry_and_figures(tmp_path):
+    joints = plotting.planar_joint_positions(np.array([[0.0, 0.0], [np.pi / 2, -np.pi / 2]]), total_length=3.0)
+    np.testing.assert_allclose(joints[0], [[0, 0], [1.5, 0], [3, 0]], atol=1e-12)
+    np.testing.assert_allclose(joints[1], [[0, 0], [0, 1.5], [1.5, 1.5]], atol=1e-12)
+    values, extent = plotting.density_grid(lambda p: p[:, 0] + 10 * p[:, 1], (0, 0), (4, 2), resolution=4)
+    np.testing.assert_allclose(values[0], [3.0, 4.0, 5.0, 6.0], rtol=1e-6)  # row = y (centre 0.25), column = x
+    np.testing.assert_allclose(values[:, 0], [3.0, 8.0, 13.0, 18.0], rtol=1e-6)
+    assert extent == (0, 4, 0, 2)
+    rng = np.random.default_rng(0)
+    x3 = np.stack([rng.uniform(0.5, 0.7, 500), rng.uniform(-0.1, 0.1, 500), rng.uniform(-np.pi, np.pi, 500)], 1)
+    figs = [plotting.plot_yaw_slices(x3, [0.5, -0.1, -np.pi], [0.7, 0.1, np.pi], tmp_path / "yaw.png"),
+            plotting.plot_training_curves([{"epoch": i, "loss": float(i)} for i in range(5)], tmp_path / "c.png"),
+            plotting.plot_marginals(x3, [0.5, -0.1, -np.pi], [0.7, 0.1, np.pi], tmp_path / "m.png")]
+    figs.append(plotting.plot_image_grid([[figs[0], figs[1]], [figs[2]]], tmp_path / "grid.png", row_titles=["a", "b"]))
+    for f in figs:
+        assert os.path.getsize(f) > 5_000
+    with pytest.raises(ValueError, match="no records"):
+        plotting.plot_training_curves([], tmp_path / "none.png")
+    with pytest.raises(ValueError, match="2-D box"):
+        plotting.density_grid(lambda p: p[:, 0], (0, 0, 0), (1, 1, 1))

@@ -3,7 +3,7 @@
 The sharded run is a subprocess with 3 forced host devices (XLA_FLAGS must be set
 before JAX starts): a grid of 4 configurations (2 seeds x 2 betas), padded to 6 and
 sharded over the devices, is checked against 4 sequential, unvmapped runs of the same
-configurations (same programs as experiments/train.py uses).
+configurations on one device (a second subprocess, with the programs train.py uses).
 """
 
 import json
@@ -23,32 +23,48 @@ from flowps_jax.train import default_hyper
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
+_CFG = ('configs.RunConfig(flow="affine", num_layers=2, hidden=8, surrogate_hidden=(8,), batch=32, inner_iters=2, '
+        'buffer_size=16, decay_epochs=4.0, eval_samples=64, plot_samples=64, epochs=10, chunk=5, checkpoint_every=10, '
+        'pretrain_steps=0)')
+
+# The grid, sharded over 3 forced host devices: rows and final flow parameters.
 _SHARDED = r"""
 import json, sys
 import jax, numpy as np
 from experiments import configs, sweep as sweep_script
 out = sys.argv[1]
-cfg = configs.RunConfig(flow="affine", num_layers=2, hidden=8, surrogate_hidden=(8,), batch=32, inner_iters=2,
-                        buffer_size=16, decay_epochs=4.0, eval_samples=64, plot_samples=64, epochs=10, chunk=5,
-                        checkpoint_every=10)
-rows, states = sweep_script.sweep(cfg, out, seeds=[0, 5], axes={"beta": [0.5, 2.0]}, progress=False,
+rows, states = sweep_script.sweep(%s, out, seeds=[0, 5], axes={"beta": [0.5, 2.0]}, progress=False,
                                   log=lambda s: None, return_states=True)
-built = configs.build(cfg)
+leaves = jax.tree.leaves(states.flow_params)
+np.savez(out + "/params.npz", *[np.asarray(x) for x in leaves])
+print(json.dumps(dict(devices=jax.device_count(), rows=rows)))
+""" % _CFG
+
+# The same configurations one by one, unvmapped, on one device, with the programs
+# experiments/train.py compiles (so tests/test_experiments.py's cache serves them).
+_SEQUENTIAL = r"""
+import json, sys
+import jax, numpy as np
+from experiments import configs
+out = sys.argv[1]
+rows = json.load(open(out + "/results.json"))["rows"]
+built = configs.build(%s)
 init = jax.jit(built.trainer.init)
 run = jax.jit(built.trainer.run_chunk, static_argnums=1, donate_argnums=0)
 evaluate = jax.jit(built.trainer.evaluate, static_argnums=2)
+sharded = np.load(out + "/params.npz")
+sharded = [sharded["arr_%%d" %% i] for i in range(len(sharded.files))]
 param_diff, eval_diff = 0.0, 0.0
 for g, row in enumerate(rows):
     s = init(jax.random.key(row["seed"]), built.hyper._replace(beta=np.float32(row["beta"])))
     s, _ = run(s, 5)
     s, _ = run(s, 5)
     ev = evaluate(s, jax.random.fold_in(s.key, 1), 64)
-    mine = jax.tree.map(lambda x: x[g], states.flow_params)
-    param_diff = max(param_diff, max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
-                                     for a, b in zip(jax.tree.leaves(mine), jax.tree.leaves(s.flow_params))))
+    mine = jax.tree.leaves(s.flow_params)
+    param_diff = max(param_diff, max(float(np.max(np.abs(a[g] - np.asarray(b)))) for a, b in zip(sharded, mine)))
     eval_diff = max(eval_diff, max(abs(float(ev[k]) - row[k]) for k in ev))
-print(json.dumps(dict(devices=jax.device_count(), param_diff=param_diff, eval_diff=eval_diff, rows=rows)))
-"""
+print(json.dumps(dict(devices=jax.device_count(), param_diff=param_diff, eval_diff=eval_diff)))
+""" % _CFG
 
 
 @pytest.fixture(scope="module")
@@ -58,21 +74,28 @@ def env(tmp_path_factory):
     e = dict(os.environ)
     e.update(PYTHONPATH=ROOT + os.pathsep + e.get("PYTHONPATH", ""), JAX_PLATFORMS="cpu",
              JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-             JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0", XLA_FLAGS="--xla_force_host_platform_device_count=3")
+             JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    e.pop("XLA_FLAGS", None)
     return e
+
+
+def _python(code, args, env):
+    res = subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def test_sharded_grid_equals_sequential_runs(tmp_path, env):
     out = tmp_path / "sweep"
-    res = subprocess.run([sys.executable, "-c", _SHARDED, str(out)], cwd=ROOT, env=env, capture_output=True,
-                         text=True, timeout=900)
-    assert res.returncode == 0, res.stderr[-3000:]
-    report = json.loads(res.stdout.strip().splitlines()[-1])
+    report = _python(_SHARDED, [str(out)], dict(env, XLA_FLAGS="--xla_force_host_platform_device_count=3"))
     assert report["devices"] == 3
+    check = _python(_SEQUENTIAL, [str(out)], env)
+    assert check["devices"] == 1
     # sharding changes the per-device batch of the vmapped program, so XLA may fuse
     # differently: equal up to float32 rounding, not bitwise
-    assert report["param_diff"] < 1e-5, report
-    assert report["eval_diff"] < 1e-4, report
+    assert check["param_diff"] < 1e-5, check
+    assert check["eval_diff"] < 1e-4, check
     rows = report["rows"]
     assert [(r["seed"], r["beta"]) for r in rows] == [(0, 0.5), (0, 2.0), (5, 0.5), (5, 2.0)]
     assert rows[0]["entropy"] != rows[2]["entropy"]  # seeds differ
