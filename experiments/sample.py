@@ -28,8 +28,9 @@ With ``--top_k`` K (and ``--reevaluate``) two rankings of the N samples are comp
 Every top sample is re-tried ``--retries`` (10) times under small pose noise (Gaussian,
 standard deviation ``--retry_noise`` x the box width per dimension, clipped to the box);
 the success rates go into the npz (``top_surrogate_*``, ``top_debiased_*``) and into
-``ranking.md``. ``--render`` draws the attempts of the top-K by surrogate
-(``envs.grasp.render_attempt``) into ``top_attempts.png``, one row per sample.
+``ranking.md``. ``--render`` draws the attempts of both top-K lists
+(``envs.grasp.render_attempt``: placed, closed, lifted) into ``top_surrogate_attempts.png``
+and ``top_debiased_attempts.png``, one row per sample (thesis Fig. 6.11, Appendix B).
 """
 
 from __future__ import annotations
@@ -243,27 +244,29 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
                          os.path.join(out_dir, "samples.png"), alpha=float(cfg.alpha_end),
                          policy_reward=arrays.get("reward"), suptitle=f"{workdir}: {num_samples} samples")
     if render:
-        _render(target, x_np[arrays["top_surrogate_idx"]], arrays, out_dir)
+        for ranking in ("surrogate", "debiased"):
+            _render(target, x_np, arrays, out_dir, ranking)
     log(f"wrote {out}")
     return arrays
 
 
-def _render(target, x_top: np.ndarray, arrays: dict, out_dir: str) -> str:
+def _render(target, x: np.ndarray, arrays: dict, out_dir: str, ranking: str) -> str:
+    """Renders the top-k of ``ranking`` ("surrogate" or "debiased") into top_<ranking>_attempts.png."""
     from envs.grasp import render_attempt
     from flowps_jax import plotting
 
-    to7 = target.info["to_grasp7"]
-    config = target.info["config"]
-    x7 = np.asarray(to7(jnp.asarray(x_top, jnp.float32)))
+    idx = arrays[f"top_{ranking}_idx"]
+    rate = arrays.get(f"top_{ranking}_retry_success")
+    x7 = np.asarray(target.info["to_grasp7"](jnp.asarray(x[idx], jnp.float32)))
     frames = os.path.join(out_dir, "frames")
     os.makedirs(frames, exist_ok=True)
     rows, titles = [], []
-    for rank, (i, pose) in enumerate(zip(arrays["top_surrogate_idx"], x7)):
-        rows.append(render_attempt(pose, config, os.path.join(frames, f"top{rank + 1:02d}")))
-        rate = arrays.get("top_surrogate_retry_success")
+    for rank, (i, pose) in enumerate(zip(idx, x7)):
+        rows.append(render_attempt(pose, target.info["config"], os.path.join(frames, f"{ranking}{rank + 1:02d}")))
         titles.append(f"#{rank + 1} (sample {int(i)})" + (f"\nretry {rate[rank]:.1f}" if rate is not None else ""))
-    return plotting.plot_image_grid(rows, os.path.join(out_dir, "top_attempts.png"), row_titles=titles,
-                                    col_titles=["placed", "closed", "lifted"])
+    return plotting.plot_image_grid(rows, os.path.join(out_dir, f"top_{ranking}_attempts.png"), row_titles=titles,
+                                    col_titles=["placed", "closed", "lifted"],
+                                    suptitle=f"top {len(idx)} by {ranking}")
 
 
 def main(argv) -> int:
