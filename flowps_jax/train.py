@@ -144,8 +144,9 @@ class TrainConfig:
     buffer_method: "fixed_point" or "scan"; buffer_metric: "box" ([-1, 1]^D) or "raw".
     surrogate_hidden, surrogate_activation: the MLP f.
     unscale: use s·f in the loss (non-sparse targets, §6.1).
-    pretrain_steps, pretrain_batch_size, pretrain_lr: maximum-likelihood fit to the
-      uniform on the box before training (0 steps: none).
+    pretrain_steps, pretrain_batch_size, pretrain_lr, pretrain_objective: fit of the
+      flow to the uniform on the box before training (0 steps: none; objective
+      "forward_kl" = maximum likelihood, or "reverse_kl", see flowps_jax.pretrain).
     nonfinite_floor: value for non-finite rewards (None: the batch's lowest finite).
     skip_nonfinite_updates: keep θ when the flow gradient is not finite.
     flow_grad_clip: global-norm clip of the flow gradient (None: none).
@@ -167,6 +168,7 @@ class TrainConfig:
     pretrain_steps: int = 0
     pretrain_batch_size: int = 1000
     pretrain_lr: float = 1e-3
+    pretrain_objective: str = "forward_kl"
     nonfinite_floor: Optional[float] = None
     skip_nonfinite_updates: bool = True
     flow_grad_clip: Optional[float] = None
@@ -195,6 +197,8 @@ class TrainConfig:
         object.__setattr__(self, "surrogate_hidden", tuple(int(h) for h in hidden))
         if self.surrogate_activation not in ACTIVATIONS:
             raise ValueError(f"TrainConfig.surrogate_activation must be one of {sorted(ACTIVATIONS)}, got {self.surrogate_activation!r}")
+        if self.pretrain_objective not in ("forward_kl", "reverse_kl"):
+            raise ValueError(f"TrainConfig.pretrain_objective must be 'forward_kl' or 'reverse_kl', got {self.pretrain_objective!r}")
         if not (np.isfinite(self.pretrain_lr) and self.pretrain_lr > 0):
             raise ValueError(f"TrainConfig.pretrain_lr must be > 0, got {self.pretrain_lr!r}")
         if self.nonfinite_floor is not None and not np.isfinite(self.nonfinite_floor):
@@ -317,7 +321,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             flow_params, _ = pretrain_uniform(
                 flow, flow_params, k_pre, low, high,
                 steps=config.pretrain_steps, batch_size=config.pretrain_batch_size,
-                learning_rate=config.pretrain_lr)
+                learning_rate=config.pretrain_lr, objective=config.pretrain_objective)
         sur_params = surrogate.init(k_sur)
         zero = jnp.array(0, jnp.int32)
         return TrainState(

@@ -133,7 +133,7 @@ def _finite_tree(tree):
 
 
 def test_one_epoch_under_jit_with_nonfinite_rewards():
-    """Shapes, finiteness; a reward that is NaN/-inf on part of the box never reaches a gradient."""
+    """Pre-trained init; shapes, finiteness; NaN/-inf rewards on part of the box never reach a gradient."""
     gmm = envs.make_target("gmm")
 
     def broken_reward(x):
@@ -142,11 +142,15 @@ def test_one_epoch_under_jit_with_nonfinite_rewards():
         return jnp.where(x[:, 1] < -1.5, -jnp.inf, r)
 
     target = dataclasses.replace(gmm, reward=broken_reward)
-    trainer = make_trainer(_small_flow(target, "quadratic_spline", 8), target, _CFG)
+    config = dataclasses.replace(_CFG, pretrain_steps=100, pretrain_batch_size=256, pretrain_lr=1e-2)
+    trainer = make_trainer(_small_flow(target, "quadratic_spline", 8), target, config)
     state = trainer.init(jax.random.key(0), default_hyper(**{**_HYPER, "decay_epochs": 0.0}))
     epoch = jax.jit(trainer.epoch)
     state1, metrics = epoch(state, jax.random.key(1))
     state2, metrics2 = epoch(state1, jax.random.key(2))
+    # pre-training to the uniform on the box: entropy near log(400) = 5.99 instead of
+    # the untrained flow's N(0, I) entropy log(2 pi e) = 2.84
+    assert float(metrics["entropy"]) > 5.0
     for m in (metrics, metrics2):
         assert all(np.shape(v) == () for v in m.values())
         assert all(bool(jnp.isfinite(v)) for v in m.values()), m

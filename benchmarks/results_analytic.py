@@ -1,0 +1,297 @@
+"""The "results to reach" of issue 3 and the thesis's sweeps, on the analytic targets.
+
+    python -m benchmarks.results_analytic --experiments=gmm,sparse_gmm    # thesis budget (GPU)
+    python -m benchmarks.results_analytic --experiments=all --quick       # CPU check: 1/10 budget
+    python -m benchmarks.results_analytic --experiments=beta --time_scale=0.3 --batch=1000
+
+Every experiment group is ONE vmapped program over its grid (seeds × swept traced
+hyperparameters, ``flowps_jax.sweep``); groups whose programs differ statically
+(``gmm40``: Algorithm 1 vs a plain reverse-KL flow trained with the exact gradient of
+the target; ``fresh_inner``: fresh vs reused inner samples) run one program per
+variant, in the same invocation. Groups (``EXPERIMENTS``):
+
+  gmm           α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone (§6.1)
+  sparse_gmm    α 1.0 -> 0.5 over 1,000 epochs, then β = 1 (§6.2)
+  planar2       2 links; success rate vs the exact tempered target's; branch shares
+  planar7       7 links with the prior; success rate vs the MCMC reference
+  gmm40         40 modes on [-50, 50]²: Algorithm 1 vs exact-gradient reverse KL
+  entropy_speed gmm, slow vs fast α decrease (Figs 6.1, 6.3)
+  inner_iters   gmm, I = 3 / 6 / 12 / 24 (Figs 6.2, 6.4; traced Hyper.inner_iters)
+  beta          sparse_gmm, β = 0.5 / 1 / 10 / 20 (Fig. 6.8)
+  fresh_inner   gmm, a fresh batch per inner step (thesis) vs one batch reused
+
+Budget: the thesis's 10,000 epochs × 2,000 samples unless ``--time_scale`` (scales
+every epoch count: epochs and decay lengths) or ``--batch`` say otherwise; ``--quick``
+is time_scale 0.1, batch 500, seeds 0,1, small evaluation. The yardsticks
+(``trainer.evaluate``: METHOD.md §6, against q̃^(1/α_end)) are taken every
+``--eval_every`` epochs and at the end. Writes ``<out_dir>/<group>.json`` (rows per
+configuration, curves, wall times, device, budget) and prints a markdown table per
+group; the numbers go into benchmarks/results_analytic.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from typing import Any, Mapping, Optional, Sequence
+
+import jax
+import numpy as np
+from absl import app, flags
+
+import envs
+from flowps_jax import sweep as sweep_lib
+from flowps_jax.buffer import pc_from_radius
+from flowps_jax.flows import make_flow
+from flowps_jax.train import TrainConfig, default_hyper, make_trainer
+
+FLAGS = flags.FLAGS
+
+_SPLINE = dict(kind="rq_spline", num_layers=4, hidden=64, depth=2, num_bins=8)
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One statically distinct program of a group: overrides of flow, config and hyper."""
+
+    name: str
+    flow: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    hyper: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """A group: target, flow, static config, base Hyper, grid, and what it should reach."""
+
+    description: str
+    target: str
+    goal: str
+    target_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    flow: Mapping[str, Any] = dataclasses.field(default_factory=lambda: dict(_SPLINE))
+    config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    hyper: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    axes: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
+    zipped: Optional[Sequence[Mapping[str, float]]] = None
+    variants: Sequence[Variant] = (Variant("method"),)
+    epochs: int = 10000
+    seeds: Sequence[int] = (0, 1, 2, 3)
+    columns: Sequence[str] = ("coverage", "precision", "emc", "mmd2", "forward_kl")
+
+
+_COMMON = dict(pretrain_steps=2000, buffer_size=256, inner_iters=12)
+_GMM = dict(_COMMON, unscale=True)
+_SPARSE = dict(_COMMON, unscale=False)
+_PLANAR_COLUMNS = ("success_rate", "target_success_rate")
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "gmm": Experiment(
+        "gmm, rq-spline flow, α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone",
+        "gmm", "coverage 1.0, precision >= 0.95 (tempered target)",
+        config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0)),
+    "sparse_gmm": Experiment(
+        "sparse_gmm, rq-spline flow, α 1.0 -> 0.5 over 1,000 epochs, then β = 1",
+        "sparse_gmm", "coverage 1.0, precision >= 0.5",
+        config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0)),
+    "planar2": Experiment(
+        "planar, 2 links, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1",
+        "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
+        target_kwargs=dict(n_links=2), config=_SPARSE,
+        hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0),
+        columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
+    "planar7": Experiment(
+        "planar, 7 links with the prior, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1, "
+        "smaller duplicate radius (0.02)",
+        "planar", "success rate beside the MCMC reference's",
+        target_kwargs=dict(n_links=7, prior=True), config=_SPARSE,
+        hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0,
+                   p_c=float(pc_from_radius(0.02))),
+        columns=_PLANAR_COLUMNS),
+    "gmm40": Experiment(
+        "gmm40 on [-50, 50]², rq-spline flow (6 layers, 16 bins): Algorithm 1 (α 2.0 -> 1.0 over "
+        "2,000 epochs, β = 1) vs plain reverse KL (α = 1, exact target gradient, same pre-training)",
+        "gmm40", "coverage and EMC above the exact-gradient reverse-KL baseline",
+        flow=dict(_SPLINE, num_layers=6, num_bins=16), config=_SPARSE,
+        hyper=dict(alpha_start=2.0, alpha_end=1.0, decay_epochs=2000.0, beta=1.0),
+        variants=(Variant("method"),
+                  Variant("reverse_kl_exact_grad", config=dict(exact_reward_gradient=True),
+                          hyper=dict(alpha_start=1.0, alpha_end=1.0, decay_epochs=0.0, beta=0.0)))),
+    "entropy_speed": Experiment(
+        "gmm: α 0.9 -> 0.5 over 8,000 / 4,000 / 2,000 of 10,000 epochs (slow / fast), I = 12",
+        "gmm", "thesis: slow keeps all modes, fast collapses onto some (Figs 6.1, 6.3)",
+        config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, beta=5.0),
+        axes=dict(decay_epochs=[8000.0, 4000.0, 2000.0]), seeds=(0, 1)),
+    "inner_iters": Experiment(
+        "gmm: surrogate steps per epoch I = 3 / 6 / 12 / 24 (one program, traced I)",
+        "gmm", "thesis: too few or too many inner steps lose modes (Figs 6.2, 6.4)",
+        config=dict(_GMM, inner_iters=24), hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
+        axes=dict(inner_iters=[3.0, 6.0, 12.0, 24.0]), seeds=(0, 1)),
+    "beta": Experiment(
+        "sparse_gmm: M-projection weight β = 0.5 / 1 / 10 / 20 after α 1.0 -> 0.5 over 1,000 epochs",
+        "sparse_gmm", "thesis: small β spreads, large β cannot sharpen; β = 1 best (Fig. 6.8)",
+        config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0),
+        axes=dict(beta=[0.5, 1.0, 10.0, 20.0]), seeds=(0, 1)),
+    "fresh_inner": Experiment(
+        "gmm: a fresh batch (and N reward evaluations) per inner step, as the thesis, vs one "
+        "batch per epoch reused for the I steps (METHOD §3 step 3)",
+        "gmm", "reuse no worse than fresh (METHOD allows reuse only then)",
+        config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
+        variants=(Variant("reuse"), Variant("fresh", config=dict(fresh_inner_samples=True))),
+        seeds=(0, 1), columns=("coverage", "precision", "emc", "mmd2", "surrogate_mse")),
+}
+
+_EPOCH_FIELDS = ("decay_epochs",)
+
+
+def _scaled(values: Mapping[str, Any], scale: float) -> dict:
+    return {k: (float(round(v * scale)) if k in _EPOCH_FIELDS else v) for k, v in values.items()}
+
+
+def _chunks(total: int, every: int):
+    done = 0
+    while done < total:
+        size = min(every, total - done)
+        done += size
+        yield size, done
+
+
+def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, seeds: Sequence[int],
+                time_scale: float, eval_every: int, eval_samples: int, pretrain_steps: Optional[int] = None,
+                log=print) -> dict:
+    """Trains one vmapped grid and returns its rows, curves and timings."""
+    target = envs.make_target(exp.target, **exp.target_kwargs)
+    flow_kw = dict(exp.flow, **variant.flow)
+    kind = flow_kw.pop("kind")
+    flow = make_flow(kind, target.dim, box=(target.low, target.high), **flow_kw)
+    overrides = dict(batch_size=batch)
+    if pretrain_steps is not None:
+        overrides["pretrain_steps"] = pretrain_steps
+    config = TrainConfig(**{**exp.config, **overrides, **variant.config})
+    trainer = make_trainer(flow, target, config)
+    base = default_hyper(**_scaled(dict(exp.hyper, **variant.hyper), time_scale))
+    axes = {k: [(_scaled({k: v}, time_scale)[k]) for v in vs] for k, vs in exp.axes.items()}
+    zipped = [_scaled(z, time_scale) for z in exp.zipped] if exp.zipped else None
+    grid = sweep_lib.make_grid(base, seeds, axes, zipped=zipped)
+    runner = sweep_lib.make_grid_runner(trainer)
+    keys, hypers, n = runner.prepare(grid.keys(), grid.hypers)
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 12345))(keys)
+
+    t0 = time.perf_counter()
+    states = jax.block_until_ready(runner.init(keys, hypers))
+    t_init = time.perf_counter() - t0
+    curves, t_train, t_first = [], 0.0, None
+    for size, done in _chunks(epochs, eval_every):
+        t1 = time.perf_counter()
+        states, metrics = runner.run_chunk(states, size)
+        states = jax.block_until_ready(states)
+        dt = time.perf_counter() - t1
+        t_first = dt if t_first is None else t_first
+        t_train += dt
+        ev = jax.device_get(runner.evaluate(states, eval_keys, eval_samples))
+        means = {k: np.asarray(v)[:n].mean(axis=1) for k, v in jax.device_get(metrics).items()}
+        point = {k: [float(x) for x in np.asarray(v)[:n]] for k, v in ev.items()}
+        point.update({f"train_{k}": [float(x) for x in v] for k, v in means.items()
+                      if k in ("reward_mean", "sigma", "surrogate_mse", "entropy", "loss")})
+        point["epoch"] = done
+        curves.append(point)
+        log(f"  [{variant.name}] epoch {done}/{epochs} ({t_train:.0f} s): " + " ".join(
+            f"{c}={np.nanmean(np.asarray(ev[c])[:n]):.3g}" for c in exp.columns if c in ev))
+    final = curves[-1]
+    rows = []
+    for g, label in enumerate(grid.labels):
+        row = dict(variant=variant.name, **label)
+        row.update({k: final[k][g] for k in final if k != "epoch" and not k.startswith("train_")})
+        row["epoch"] = final["epoch"]
+        rows.append(row)
+    return dict(variant=variant.name, rows=rows, curves=curves, init_s=round(t_init, 2),
+                train_s=round(t_train, 2), first_chunk_s=round(t_first or 0.0, 2),
+                num_configs=grid.size, flow=dict(kind=kind, **flow_kw),
+                config=dataclasses.asdict(config), hyper_base={k: float(v) for k, v in base._asdict().items()})
+
+
+def _table(exp: Experiment, rows: Sequence[dict]) -> str:
+    swept = [k for k in rows[0] if k in exp.axes or (exp.zipped and any(k in z for z in exp.zipped))]
+    cols = ["variant", "seed", *swept, *[c for c in exp.columns if c in rows[0]], "reward_mean", "entropy"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        cells = [f"{r[c]:.3g}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def run_group(name: str, *, time_scale: float, batch: int, seeds: Optional[Sequence[int]], eval_every: int,
+              eval_samples: int, out_dir: str, pretrain_steps: Optional[int] = None, log=print) -> dict:
+    exp = EXPERIMENTS[name]
+    epochs = max(1, int(round(exp.epochs * time_scale)))
+    seeds = tuple(seeds) if seeds else tuple(exp.seeds)
+    eval_every = max(1, min(eval_every, epochs))
+    log(f"## {name}: {exp.description}\n   goal: {exp.goal}\n   budget: {epochs} epochs x {batch} samples, "
+        f"seeds {list(seeds)}, time_scale {time_scale:g}")
+    t0 = time.perf_counter()
+    programs = [run_program(exp, v, epochs=epochs, batch=batch, seeds=seeds, time_scale=time_scale,
+                            eval_every=eval_every, eval_samples=eval_samples, pretrain_steps=pretrain_steps,
+                            log=log) for v in exp.variants]
+    rows = [r for p in programs for r in p["rows"]]
+    result = dict(group=name, description=exp.description, goal=exp.goal, epochs=epochs, batch=batch,
+                  time_scale=time_scale, seeds=list(seeds), eval_samples=eval_samples,
+                  wall_s=round(time.perf_counter() - t0, 1), device=str(jax.devices()[0].device_kind),
+                  num_devices=jax.device_count(), backend=jax.default_backend(), host=platform.node(),
+                  jax=jax.__version__, programs=programs, rows=rows)
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, f"{name}.json"), "w") as fh:
+        json.dump(result, fh, indent=1, sort_keys=True)
+    log(_table(exp, rows))
+    log(f"   wall {result['wall_s']} s on {result['num_devices']} x {result['device']} "
+        + ", ".join(f"{p['variant']}: init {p['init_s']} s, train {p['train_s']} s" for p in programs) + "\n")
+    return result
+
+
+flags.DEFINE_string("experiments", "gmm", f"comma-separated groups or 'all': {', '.join(EXPERIMENTS)}")
+flags.DEFINE_float("time_scale", None, "multiplies every epoch count (epochs, decay lengths); default 1 (quick 0.1)")
+flags.DEFINE_integer("batch", None, "samples per epoch N (default 2000, quick 500)")
+flags.DEFINE_string("seeds", None, "comma-separated seeds (default: the group's; quick 0,1)")
+flags.DEFINE_integer("eval_every", None, "epochs between yardstick evaluations (default 1000, quick 250)")
+flags.DEFINE_integer("eval_samples", None, "policy samples per evaluation (default 10000, quick 2000)")
+flags.DEFINE_integer("pretrain_steps", None, "steps of pre-training to the uniform (default 2000, quick 500)")
+flags.DEFINE_boolean("quick", False, "CPU check: time_scale 0.1, batch 500, seeds 0,1, eval 2000 samples, "
+                     "500 pre-training steps")
+flags.DEFINE_string("out_dir", "benchmarks/results", "where <group>.json go")
+
+
+def main(argv) -> int:
+    if len(argv) > 1:
+        print(f"results_analytic.py: error: unexpected arguments {argv[1:]}", file=sys.stderr)
+        return 2
+    names = list(EXPERIMENTS) if FLAGS.experiments == "all" else [s.strip() for s in FLAGS.experiments.split(",") if s.strip()]
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown or not names:
+        print(f"results_analytic.py: error: unknown group(s) {unknown}; choose from {', '.join(EXPERIMENTS)} or all",
+              file=sys.stderr)
+        return 2
+    quick = FLAGS.quick
+    time_scale = FLAGS.time_scale if FLAGS.time_scale is not None else (0.1 if quick else 1.0)
+    batch = FLAGS.batch or (500 if quick else 2000)
+    if not time_scale > 0 or batch < 1:
+        print(f"results_analytic.py: error: need time_scale > 0 and batch >= 1, got {time_scale}, {batch}",
+              file=sys.stderr)
+        return 2
+    try:
+        seeds = [int(s) for s in FLAGS.seeds.split(",")] if FLAGS.seeds else ([0, 1] if quick else None)
+    except ValueError:
+        print(f"results_analytic.py: error: --seeds must be integers, got {FLAGS.seeds!r}", file=sys.stderr)
+        return 2
+    eval_every = FLAGS.eval_every or (250 if quick else 1000)
+    eval_samples = FLAGS.eval_samples or (2000 if quick else 10000)
+    pretrain_steps = FLAGS.pretrain_steps if FLAGS.pretrain_steps is not None else (500 if quick else None)
+    for name in names:
+        run_group(name, time_scale=time_scale, batch=batch, seeds=seeds, eval_every=eval_every,
+                  eval_samples=eval_samples, out_dir=FLAGS.out_dir, pretrain_steps=pretrain_steps)
+    return 0
+
+
+if __name__ == "__main__":
+    app.run(main)
