@@ -2,7 +2,8 @@
 
 For every kind at D = 2 and D = 7 (default flow: 10 layers, width 64, 8 bins,
 conditioner depth 2) with a batch of 2,000:
-  * compile time (s) of the jitted training step value_and_grad(mean log_p) of
+  * compile time (s, fastest of --repeats) of ``sample_and_log_prob`` and of the
+    jitted training step value_and_grad(mean log_p) of
     ``sample_and_log_prob`` with respect to the parameters,
   * steps/s of ``sample_and_log_prob`` alone and of that training step
     (block_until_ready after the timed loop; inputs change every call).
@@ -43,10 +44,18 @@ def _step_fns(flow, n):
   return sample, train_step
 
 
-def _compile(fn, *args):
-  t0 = time.perf_counter()
-  compiled = jax.jit(fn).lower(*args).compile()
-  return compiled, time.perf_counter() - t0
+def _compile(fn, *args, repeats=1):
+  """Compiled executable and the fastest of ``repeats`` lower+compile times (the
+  shared CPU is noisy). JAX caches compilations of identical programs, so each
+  repeat returns an extra constant, its index, making its program new."""
+  best = float("inf")
+  for r in range(repeats):
+    def tagged(*a, _r=r):
+      return fn(*a), jnp.int32(_r)
+    t0 = time.perf_counter()
+    compiled = jax.jit(tagged).lower(*args).compile()
+    best = min(best, time.perf_counter() - t0)
+  return lambda *a: compiled(*a)[0], best
 
 
 def _throughput(compiled, params, iters):
@@ -60,7 +69,7 @@ def _throughput(compiled, params, iters):
   return iters / (time.perf_counter() - t0)
 
 
-def bench_kinds(dims, iters, num_layers):
+def bench_kinds(dims, iters, num_layers, repeats):
   rows = []
   for dim in dims:
     for kind in FLOW_KINDS:
@@ -68,8 +77,9 @@ def bench_kinds(dims, iters, num_layers):
       params = jax.jit(flow.init)(jax.random.key(0))
       key = jax.random.key(2)
       sample, train_step = _step_fns(flow, BATCH)
-      sample_c, sample_compile = _compile(sample, params, key)
-      train_c, train_compile = _compile(train_step, params, key)
+      sample_c, sample_compile = _compile(sample, params, key, repeats=repeats)
+      train_c, train_compile = _compile(train_step, params, key,
+                                        repeats=repeats)
       sample_sps = _throughput(sample_c, params, iters)
       train_sps = _throughput(train_c, params, iters)
       rows.append(dict(kind=kind, dim=dim, sample_compile=sample_compile,
@@ -81,7 +91,7 @@ def bench_kinds(dims, iters, num_layers):
   return rows
 
 
-def bench_depth(kinds, depths, dim=2):
+def bench_depth(kinds, depths, repeats, dim=2):
   rows = []
   for kind in kinds:
     for num_layers in depths:
@@ -90,7 +100,8 @@ def bench_depth(kinds, depths, dim=2):
         flow = make_flow(kind, dim, num_layers=num_layers, scan_unroll=unroll)
         params = jax.eval_shape(flow.init, jax.random.key(0))
         _, train_step = _step_fns(flow, BATCH)
-        _, row[name] = _compile(train_step, params, jax.random.key(2))
+        _, row[name] = _compile(train_step, params, jax.random.key(2),
+                                repeats=repeats)
       rows.append(row)
       print(f"{kind:17s} L={num_layers:2d}: compile scan {row['scan']:6.2f}s "
             f"unrolled {row['unrolled']:6.2f}s", flush=True)
@@ -103,17 +114,25 @@ def main():
                       help="3 timed steps, depths 2/10 only")
   parser.add_argument("--iters", type=int, default=None,
                       help="timed steps per measurement (default 20, quick 3)")
+  parser.add_argument("--repeats", type=int, default=None,
+                      help="compilations per compile time, the fastest is "
+                      "reported (default 2, quick 1)")
   parser.add_argument("--num_layers", type=int, default=10)
   args = parser.parse_args()
   iters = args.iters or (3 if args.quick else 20)
+  repeats = args.repeats or (1 if args.quick else 2)
   depths = (2, 10) if args.quick else (2, 5, 10, 20)
 
   dev = jax.devices()[0]
   device = f"{dev.platform}: {dev.device_kind} (jax {jax.__version__}, " \
            f"{jax.device_count()} device(s), python {platform.python_version()})"
   print("device:", device, flush=True)
-  kind_rows = bench_kinds((2, 7), iters, args.num_layers)
-  depth_rows = bench_depth(("affine", "quadratic_spline"), depths)
+  # Warm-up: the first compilation in a process pays one-time costs.
+  warm = make_flow("affine", 2, num_layers=2, hidden=8)
+  _compile(_step_fns(warm, 8)[1], jax.eval_shape(warm.init, jax.random.key(0)),
+           jax.random.key(0))
+  kind_rows = bench_kinds((2, 7), iters, args.num_layers, repeats)
+  depth_rows = bench_depth(("affine", "quadratic_spline"), depths, repeats)
 
   print(f"\n### Flows, batch {BATCH}, {args.num_layers} layers, width 64, 8 bins "
         f"- {device}\n")

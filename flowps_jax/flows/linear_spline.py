@@ -14,6 +14,13 @@ The pdf on [0, 1] is q(t) = Q_k / w in bin k = floor(K t), and the map is its CD
 For |x| >= b the map is the identity with log-det 0; C(0) = 0 and C(1) = 1, so the map
 is continuous at +-b (its derivative jumps there, the density stays finite). All-zero
 logits give the identity. ``bound`` broadcasts against x (per-dimension bounds).
+
+Caveat (measured, see flowps_jax/pretrain.py): the density of a flow of these layers
+is piecewise constant in x with jumps at knots that move with the parameters, so
+log p(x; theta) at a fixed x is discontinuous in theta and pathwise gradients of
+maximum-likelihood losses miss the jumps (the fit to a uniform drifts away). In the
+sampling direction the bins of the layer next to the base are fixed in base space.
+With a N(0, 1) base and b = 10, K = 8 equal bins put the base mass into ~3 bins.
 """
 
 from __future__ import annotations

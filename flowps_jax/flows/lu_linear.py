@@ -6,7 +6,10 @@
                                    scales: invertible by construction),
     log|det dy/dx| = sum(s).
 
-The inverse is two triangular solves. All-zero parameters give the identity.
+The inverse is x = U^{-1} L^{-1} (y - c); the two D x D triangular inverses are
+formed once per call (triangular solves against I) and applied as matrix products,
+which is much faster than batched triangular solves over N right-hand sides.
+All-zero parameters give the identity.
 Parameters: {"lower": (D, D), "upper": (D, D), "log_diag": (D,), "bias": (D,)}.
 """
 
@@ -48,8 +51,9 @@ class LULinear(distrax.Bijector):
     return y, jnp.broadcast_to(jnp.sum(self._log_diag), x.shape[:-1])
 
   def inverse_and_log_det(self, y: jax.Array):
-    z = jnp.reshape(y - self._bias, (-1, y.shape[-1])).T
-    z = solve_triangular(self._lower, z, lower=True, unit_diagonal=True)
-    z = solve_triangular(self._upper, z, lower=False)
-    x = jnp.reshape(z.T, y.shape)
+    eye = jnp.eye(y.shape[-1], dtype=y.dtype)
+    lower_inv = solve_triangular(self._lower, eye, lower=True,
+                                 unit_diagonal=True)
+    upper_inv = solve_triangular(self._upper, eye, lower=False)
+    x = ((y - self._bias) @ lower_inv.T) @ upper_inv.T
     return x, jnp.broadcast_to(-jnp.sum(self._log_diag), y.shape[:-1])
