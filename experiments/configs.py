@@ -352,14 +352,22 @@ class Preset(NamedTuple):
 
 PRESETS: dict[str, Preset] = {
     "entropy_speed": Preset(
-        "gmm, affine coupling: alpha 0.9 -> 0.5 over 8,000 (slow) or 4,000 (fast) of 10,000 epochs",
+        "gmm, affine coupling (10 layers): alpha 0.9 -> 0.5 over 8,000 (slow) or 4,000 (fast) of 10,000 epochs",
         dict(target="gmm", flow="affine", num_layers=10, epochs=10000, alpha_start=0.9, alpha_end=0.5),
-        {}, [dict(decay_epochs=8000.0), dict(decay_epochs=4000.0)], "Fig. 6.1 (Fig. 6.3 with --flow=quadratic_spline)"),
+        {"decay_epochs": [8000.0, 4000.0]}, [], "Fig. 6.1"),
     "inner_iters": Preset(
         "gmm, affine coupling: surrogate steps per epoch I = 3, 6, 12, 24 (one program: Hyper.inner_iters "
-        "is traced up to the static maximum)",
+        "is traced up to the static maximum --inner_iters=24)",
         dict(target="gmm", flow="affine", num_layers=10, epochs=10000, inner_iters=24, decay_epochs=8000.0),
-        {"inner_iters": [3.0, 6.0, 12.0, 24.0]}, [], "Figs 6.2, 6.4"),
+        {"inner_iters": [3.0, 6.0, 12.0, 24.0]}, [], "Fig. 6.2"),
+    "spline_entropy_speed": Preset(
+        "gmm, quadratic spline flow: alpha 0.9 -> 0.5 over 4,000 (slow) or 2,000 (fast) of 10,000 epochs",
+        dict(target="gmm", flow="quadratic_spline", epochs=10000, alpha_start=0.9, alpha_end=0.5),
+        {"decay_epochs": [4000.0, 2000.0]}, [], "Fig. 6.3"),
+    "spline_inner_iters": Preset(
+        "gmm, quadratic spline flow: I = 6, 12, 24",
+        dict(target="gmm", flow="quadratic_spline", epochs=10000, inner_iters=24, decay_epochs=4000.0),
+        {"inner_iters": [6.0, 12.0, 24.0]}, [], "Fig. 6.4"),
     "sparse_entropy_speed": Preset(
         "sparse_gmm: alpha 1.0 -> 0.5 over 1,000, 4,000 or 8,000 of 10,000 epochs",
         dict(target="sparse_gmm", flow="quadratic_spline", epochs=10000, alpha_start=1.0, alpha_end=0.5),

@@ -5,9 +5,9 @@
     python -m experiments.sweep --target=gmm --grid="beta=0.5,1;alpha_end=0.5,1" --seeds=0,1 --epochs=2000
 
 Presets (experiments/configs.py, ``PRESETS``) reproduce the thesis comparisons:
-``entropy_speed`` (Fig. 6.1; 6.3 with ``--flow=quadratic_spline``), ``inner_iters``
-(Figs 6.2, 6.4), ``sparse_entropy_speed`` (Fig. 6.5), ``sparse_inner_iters`` (Fig. 6.7),
-``beta`` (Fig. 6.8). A preset sets the base configuration and the grid; flags given on
+``entropy_speed`` (Fig. 6.1), ``inner_iters`` (Fig. 6.2), ``spline_entropy_speed``
+(Fig. 6.3), ``spline_inner_iters`` (Fig. 6.4), ``sparse_entropy_speed`` (Fig. 6.5),
+``sparse_inner_iters`` (Fig. 6.7), ``beta`` (Fig. 6.8). A preset sets the base configuration and the grid; flags given on
 the command line override its base. Every RunConfig flag of train.py is available.
 
 The grid runs as ``vmap(run_chunk)`` over the stacked Hyper and keys; over several local
@@ -284,6 +284,7 @@ def _define_flags() -> None:
     from absl import flags
 
     configs.define_flags()
+    flags.adopt_module_key_flags(configs)
     flags.DEFINE_string("preset", None, f"thesis comparison: {', '.join(configs.PRESETS)}")
     flags.DEFINE_string("grid", None, "extra grid axes, e.g. 'beta=0.5,1;alpha_end=0.5,1' (Hyper fields)")
     flags.DEFINE_string("seeds", "0", "comma-separated seeds")

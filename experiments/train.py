@@ -1,12 +1,12 @@
 """Train a flow policy on a black-box target (thesis Algorithm 1, §4.5).
 
     python -m experiments.train                      # the README main job (gmm, ~5 min on 2 cores)
+    python -m experiments.train --target=planar --target_kwargs=n_links=7,prior=True \\
+        --epochs=10000 --decay_epochs=2000 --alpha_start=1.0 --workdir=runs/planar7
 
 The defaults are the main job: gmm, an rq_spline flow (4 coupling layers, width 64)
 pre-trained for 500 steps on the uniform over the box, batch 2,000, 12 inner
 iterations, α 0.9 -> 0.5 over 1,500 epochs, β = 1 afterwards, 2,500 epochs.
-    python -m experiments.train --target=planar --target_kwargs=n_links=7,prior=True \\
-        --epochs=10000 --decay_epochs=2000 --alpha_start=1.0 --workdir=runs/planar7
 
 Writes into ``--workdir`` (default ``runs/<target>_default``):
 
@@ -240,6 +240,7 @@ def _define_flags() -> None:
     from absl import flags
 
     configs.define_flags()
+    flags.adopt_module_key_flags(configs)  # --helpshort lists the RunConfig flags too
     flags.DEFINE_string("workdir", None, "work directory (default runs/<target>_default)")
     flags.DEFINE_boolean("progress", True, "show a progress bar")
 

@@ -159,7 +159,7 @@ def test_parse_grid_presets_and_labels():
     assert cfg.flow == configs.RunConfig().flow  # an explicit flag beats the preset
     assert axes == {"beta": [0.5, 1.0, 10.0, 20.0]} and zipped == []
     cfg, axes, zipped = sweep_script.preset_config("entropy_speed", configs.RunConfig(), time_scale=0.5)
-    assert zipped == [{"decay_epochs": 4000.0}, {"decay_epochs": 2000.0}] and cfg.epochs == 5000
+    assert axes == {"decay_epochs": [4000.0, 2000.0]} and cfg.epochs == 5000 and cfg.flow == "affine"
     for name in configs.PRESETS:
         cfg, axes, zipped = sweep_script.preset_config(name, configs.RunConfig())
         grid = sweep_lib.make_grid(configs.hyper_of(cfg), [0], axes, zipped=zipped)
