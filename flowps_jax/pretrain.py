@@ -33,6 +33,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from flowps_jax.flows import Flow
@@ -52,6 +53,25 @@ def _uniform(key, low, high, n):
 
 
 OBJECTIVES = ("forward_kl", "reverse_kl")
+
+
+def _check_support(flow: Flow, low, high) -> None:
+  """reverse_kl maximises entropy on the flow's own cube: it must be the box."""
+  try:
+    low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+  except jax.errors.TracerArrayConversionError:
+    return  # traced box corners: cannot check here
+  if flow.box is not None:
+    cube_low, cube_high = map(np.asarray, flow.box)
+  else:
+    cube_high = np.asarray(flow.bound)
+    cube_low = -cube_high
+  if not (np.allclose(cube_low, low, rtol=1e-5, atol=1e-6)
+          and np.allclose(cube_high, high, rtol=1e-5, atol=1e-6)):
+    raise ValueError(
+        "objective='reverse_kl' needs the flow's [-bound, bound]^D (or its box) "
+        f"to be the box: flow maps onto [{cube_low.tolist()}, "
+        f"{cube_high.tolist()}], got low={low.tolist()}, high={high.tolist()}")
 
 
 def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
@@ -79,7 +99,8 @@ def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
 
   Raises:
     ValueError for an unknown objective, "reverse_kl" with the affine flow (its
-    support is all of R^D), or steps / batch_size < 1.
+    support is all of R^D) or with a flow whose cube is not the box, or steps /
+    batch_size < 1.
   """
   if objective not in OBJECTIVES:
     raise ValueError(
@@ -88,6 +109,8 @@ def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
     raise ValueError(
         "objective='reverse_kl' needs a flow supported in the box (a spline "
         f"flow); got flow.kind={flow.kind!r}")
+  if objective == "reverse_kl":
+    _check_support(flow, low, high)
   if steps < 1 or batch_size < 1:
     raise ValueError(
         f"steps and batch_size must be >= 1, got steps={steps}, "

@@ -177,9 +177,8 @@ def _distribution_checks(kind):
     # for the identity init (log N(x; 0, I) there; the bin edges are known).
     p0 = flow.init(jax.random.key(0))
     pts = jnp.concatenate([x, special])
-    _, out["points_grads"] = jax.value_and_grad(
-        lambda p, x: jnp.sum(flow.log_prob(p, x)), argnums=(0, 1))(p0, pts)
-    out["points_lp"] = flow.log_prob(p0, pts)
+    out["points_lp"], vjp = jax.vjp(flow.log_prob, p0, pts)
+    out["points_grads"] = vjp(jnp.ones_like(out["points_lp"]))
     out["init_lp"] = out["points_lp"][:20]
     out["std_normal_lp"] = (-0.5 * jnp.sum(x**2, -1)
                             - 0.5 * dim * jnp.log(2 * jnp.pi))

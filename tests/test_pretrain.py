@@ -79,3 +79,10 @@ def test_reverse_kl_rejects_affine():
   with pytest.raises(ValueError, match="kind='affine'"):
     pretrain_uniform(flow, None, jax.random.key(0), LOW, HIGH,
                      objective="reverse_kl")
+
+
+def test_reverse_kl_needs_the_flow_cube_to_be_the_box():
+  flow = make_flow("rq_spline", 2, num_layers=2, hidden=8, depth=1, bound=5.0)
+  with pytest.raises(ValueError, match="reverse_kl"):
+    pretrain_uniform(flow, None, jax.random.key(0), LOW, HIGH,
+                     objective="reverse_kl")
