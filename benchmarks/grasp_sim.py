@@ -31,6 +31,12 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# XLA's multi-threaded Eigen pool can deadlock inside jaxlib's batched LAPACK Cholesky
+# (ParallelBatchMap waiting on the pool it runs on; seen twice here in 500-attempt MJX calls
+# on 2 cores). Single-threaded Eigen avoids it; it only affects the CPU backend.
+if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               " --xla_cpu_multi_thread_eigen=false").strip()
 
 #: The physics configurations compared (GraspConfig overrides); docs/grasp.md and
 #: benchmarks/grasp_sim.md record what each one measured.
@@ -110,6 +116,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presets", default="default")
     parser.add_argument("--batches", default="2000,8192")
+    parser.add_argument("--first_only_batches", default="",
+                        help="extra batch sizes timed for the first preset only")
     parser.add_argument("--agreement", type=int, default=2000,
                         help="near-brick actions per agreement set (0: skip)")
     parser.add_argument("--repeats", type=int, default=3)
@@ -118,6 +126,8 @@ def main(argv=None) -> int:
     parser.add_argument("--pybullet_attempts", type=int, default=100)
     parser.add_argument("--time_budget", type=float, default=0.0,
                         help="skip remaining presets after this many seconds (0: none)")
+    parser.add_argument("--skip_timing", action="store_true",
+                        help="agreement only (batch = the MJX chunk size), e.g. on a CPU")
     parser.add_argument("--json", default="")
     args = parser.parse_args(argv)
 
@@ -131,6 +141,7 @@ def main(argv=None) -> int:
     if unknown:
         parser.error(f"unknown presets {unknown}; known: {sorted(PRESETS)}")
     batches = [int(b) for b in args.batches.split(",") if b]
+    first_only = [int(b) for b in args.first_only_batches.split(",") if b]
     threads = args.threads or os.cpu_count() or 1
     device = jax.devices()[0]
     device_name = f"{device.platform}:{getattr(device, 'device_kind', device.platform)}"
@@ -159,19 +170,21 @@ def main(argv=None) -> int:
             if args.agreement:
                 issue_set, free_set = near_brick_sets(runner, args.agreement)
             rng = np.random.default_rng(1)
-            for batch in batches:
+            for batch in batches + (first_only if preset == presets[0] else []):
                 # the timed actions: near-brick ones that start free, as in training late on
                 x = free_set if free_set is not None else near_brick_sets(runner, batch)[1]
                 x = np.resize(x, (batch, 7)) if len(x) != batch else x
                 x = x + rng.normal(scale=1e-4, size=x.shape).astype(np.float32)
-                compile_s, mjx_s, _ = time_mjx(rollout, x, args.repeats)
-                step_s, total_s = time_reference(runner, x, args.repeats)
-                record = dict(preset=preset, batch=batch, steps=steps, compile_s=compile_s,
-                              mjx_attempts_s=batch / mjx_s, mjx_steps_s=batch * steps / mjx_s,
-                              mujoco_attempts_s=batch / step_s,
-                              mujoco_steps_s=batch * steps / step_s,
-                              mujoco_total_attempts_s=batch / total_s,
-                              ratio=step_s / mjx_s)
+                record = dict(preset=preset, batch=batch, steps=steps)
+                if not args.skip_timing:
+                    compile_s, mjx_s, _ = time_mjx(rollout, x, args.repeats)
+                    step_s, total_s = time_reference(runner, x, args.repeats)
+                    record.update(compile_s=compile_s, mjx_attempts_s=batch / mjx_s,
+                                  mjx_steps_s=batch * steps / mjx_s,
+                                  mujoco_attempts_s=batch / step_s,
+                                  mujoco_steps_s=batch * steps / step_s,
+                                  mujoco_total_attempts_s=batch / total_s,
+                                  ratio=step_s / mjx_s)
                 if args.agreement and batch == batches[0]:
                     for name, xs in (("issue", issue_set), ("free", free_set)):
                         for key, value in agreement(rollout, runner, xs, batch).items():
@@ -199,8 +212,12 @@ def main(argv=None) -> int:
           "success free (MJX/MuJoCo) |")
     print("|---" * 12 + "|")
     for r in rows:
-        if "mjx_attempts_s" not in r:
+        if "pybullet_attempts_s" in r:
             continue
+        if "mjx_attempts_s" not in r:
+            r = dict(r, compile_s=float("nan"), mjx_attempts_s=float("nan"),
+                     mjx_steps_s=float("nan"), mujoco_attempts_s=float("nan"),
+                     mujoco_total_attempts_s=float("nan"), ratio=float("nan"))
         agree_i = f"{r['issue_agree']:.3f}" if "issue_agree" in r else ""
         agree_f = f"{r['free_agree']:.3f}" if "free_agree" in r else ""
         succ = (f"{r['free_success_mjx']:.3f}/{r['free_success_mujoco']:.3f}"

@@ -23,6 +23,7 @@ in plain MuJoCo (``envs/grasp_reference.py``); ``render_attempt`` draws one
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import Callable
@@ -214,6 +215,11 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, **kwargs):
 
     if name not in ("grasp7", "grasp3"):
         raise ValueError(f"unknown grasp target {name!r}; valid: grasp7, grasp3")
+    fields = [f.name for f in dataclasses.fields(GraspConfig)]
+    unknown = sorted(set(kwargs) - set(fields))
+    if unknown:
+        raise ValueError(f"target {name!r} takes no argument(s) {unknown}; accepted: config, "
+                         f"{', '.join(fields)}")
     if config is None:
         config = GraspConfig(**kwargs)
     elif kwargs:

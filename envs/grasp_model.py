@@ -79,8 +79,6 @@ _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL,
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 
 _MOUNT_JOINTS = ("mount_x", "mount_y", "mount_z", "mount_yaw", "mount_pitch", "mount_roll")
-_SIM_PAIRS = ("left_brick", "right_brick", "left_studs", "right_studs", "brick_floor",
-              "left_floor", "right_floor")
 _HAND_GEOMS = ("finger_left", "finger_right", "palm")
 _OBSTACLE_GEOMS = ("brick_body", "brick_studs", "floor")
 
@@ -228,8 +226,6 @@ class GraspModels(NamedTuple):
     sim: the simulation MjModel.  check: the check MjModel (same qpos layout).
     brick_qpos: (7,) settled free-joint pose of the brick.  kp, kv: (6,) mount servo gains
     (kv is the mount joints' damping).  mount_mass: (6,) diagonal of the mount's mass matrix.
-    check_left, check_right, check_pen: (npair,) bool masks over the check model's pairs:
-    left / right finger with the brick, and every pair (for penetration).
     """
 
     sim: Any
@@ -238,8 +234,6 @@ class GraspModels(NamedTuple):
     kp: np.ndarray
     kv: np.ndarray
     mount_mass: np.ndarray
-    check_left: np.ndarray
-    check_right: np.ndarray
 
 
 def _configure_spec(spec: mujoco.MjSpec, config: GraspConfig, servo: tuple | None) -> None:
@@ -316,7 +310,6 @@ def build_models(config: GraspConfig = GraspConfig()) -> GraspModels:
     check_spec = spec.copy()
     for pair in list(check_spec.pairs):
         check_spec.delete(pair)
-    left, right = [], []
     for hand in _HAND_GEOMS:
         for obstacle in _OBSTACLE_GEOMS:
             pair = check_spec.add_pair()
@@ -324,13 +317,10 @@ def build_models(config: GraspConfig = GraspConfig()) -> GraspModels:
             pair.geomname1 = obstacle if obstacle == "floor" else hand
             pair.geomname2 = hand if obstacle == "floor" else obstacle
             pair.margin = config.contact_tol
-            left.append(hand == "finger_left" and obstacle != "floor")
-            right.append(hand == "finger_right" and obstacle != "floor")
     check = check_spec.compile()
     brick_qpos = _settle_brick(sim, config.settle_time)
     return GraspModels(sim=sim, check=check, brick_qpos=brick_qpos, kp=kp, kv=kv,
-                       mount_mass=mount_mass, check_left=np.array(left),
-                       check_right=np.array(right))
+                       mount_mass=mount_mass)
 
 
 def sanitize_actions(x, low, high, xp=np):
