@@ -11,8 +11,9 @@ Then the compile time of the training step against num_layers (2, 5, 10, 20) for
 the affine and the quadratic-spline flow, with the layers in a ``lax.scan``
 (the library's way) and fully unrolled (what a Python loop over layers compiles).
 
-    python benchmarks/flows.py            # full run
-    python benchmarks/flows.py --quick    # fewer repetitions and depths
+    python benchmarks/flows.py                 # full run
+    python benchmarks/flows.py --quick         # 3 timed steps, depths 2 and 10
+    python benchmarks/flows.py --repeats 2     # fastest of 2 compiles (noisy CPU)
 
 The markdown tables are printed last.
 """
@@ -91,12 +92,13 @@ def bench_kinds(dims, iters, num_layers, repeats):
   return rows
 
 
-def bench_depth(kinds, depths, repeats, dim=2):
+def bench_depth(kinds, depths, repeats, unrolled=True, dim=2):
   rows = []
+  variants = (("scan", 1), ("unrolled", True)) if unrolled else (("scan", 1),)
   for kind in kinds:
     for num_layers in depths:
-      row = dict(kind=kind, num_layers=num_layers)
-      for name, unroll in (("scan", 1), ("unrolled", True)):
+      row = dict(kind=kind, num_layers=num_layers, unrolled=float("nan"))
+      for name, unroll in variants:
         flow = make_flow(kind, dim, num_layers=num_layers, scan_unroll=unroll)
         params = jax.eval_shape(flow.init, jax.random.key(0))
         _, train_step = _step_fns(flow, BATCH)
@@ -116,11 +118,13 @@ def main():
                       help="timed steps per measurement (default 20, quick 3)")
   parser.add_argument("--repeats", type=int, default=None,
                       help="compilations per compile time, the fastest is "
-                      "reported (default 2, quick 1)")
+                      "reported (default 1)")
+  parser.add_argument("--no_unrolled", action="store_true",
+                      help="skip the unrolled (Python-loop) compile times")
   parser.add_argument("--num_layers", type=int, default=10)
   args = parser.parse_args()
   iters = args.iters or (3 if args.quick else 20)
-  repeats = args.repeats or (1 if args.quick else 2)
+  repeats = args.repeats or 1
   depths = (2, 10) if args.quick else (2, 5, 10, 20)
 
   dev = jax.devices()[0]
@@ -132,7 +136,8 @@ def main():
   _compile(_step_fns(warm, 8)[1], jax.eval_shape(warm.init, jax.random.key(0)),
            jax.random.key(0))
   kind_rows = bench_kinds((2, 7), iters, args.num_layers, repeats)
-  depth_rows = bench_depth(("affine", "quadratic_spline"), depths, repeats)
+  depth_rows = bench_depth(("affine", "quadratic_spline"), depths, repeats,
+                           unrolled=not args.no_unrolled)
 
   print(f"\n### Flows, batch {BATCH}, {args.num_layers} layers, width 64, 8 bins "
         f"- {device}\n")
@@ -147,8 +152,8 @@ def main():
   print("| kind | layers | lax.scan (library) | unrolled (Python loop) |")
   print("|---|---|---|---|")
   for r in depth_rows:
-    print(f"| {r['kind']} | {r['num_layers']} | {r['scan']:.2f} | "
-          f"{r['unrolled']:.2f} |")
+    unrolled = "-" if r["unrolled"] != r["unrolled"] else f"{r['unrolled']:.2f}"
+    print(f"| {r['kind']} | {r['num_layers']} | {r['scan']:.2f} | {unrolled} |")
 
 
 if __name__ == "__main__":
