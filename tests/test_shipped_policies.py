@@ -1,0 +1,36 @@
+"""The grasp policies shipped in models/ reload on a CPU and their top samples grasp.
+
+Each folder in models/ is a run directory (config.json + checkpoints/) written by
+experiments/train.py. The test reloads it with orbax exactly as experiments/sample.py
+does, draws policy samples, ranks them by the surrogate (the thesis's ranking, §6.4)
+and re-simulates the top ones in plain MuJoCo on the CPU (envs.grasp.reference_rollout,
+the reference the MJX rollout is checked against).
+"""
+
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from envs.grasp import expand_grasp3, reference_rollout
+from experiments.sample import _surrogate_of, load_run
+
+MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
+SHIPPED = [name for name in ("grasp3", "grasp7") if os.path.isdir(os.path.join(MODELS, name))]
+
+
+@pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policy_top_samples_succeed(name):
+    cfg, built, state = load_run(os.path.join(MODELS, name))
+    assert cfg.target == name
+    sample = jax.jit(built.flow.sample_and_log_prob, static_argnums=2)
+    x, log_p = sample(state.flow_params, jax.random.key(0), 512)
+    assert np.all(np.isfinite(np.asarray(log_p)))
+    f = np.asarray(jax.jit(_surrogate_of(built).apply)(state.sur_params, x))
+    top = np.argsort(-f, kind="stable")[:10]
+    x_top = np.asarray(x)[top]
+    x7 = np.asarray(expand_grasp3(x_top)) if name == "grasp3" else x_top
+    _, success, _ = reference_rollout(x7)
+    assert np.mean(success) >= 0.8, f"{name}: top-10 by surrogate succeeded {np.mean(success):.2f}"
