@@ -5,18 +5,20 @@
     python -m benchmarks.results_analytic --experiments=beta --time_scale=0.3 --batch=1000
 
 Every experiment group is ONE vmapped program over its grid (seeds × swept traced
-hyperparameters, ``flowps_jax.sweep``); groups whose programs differ statically
-(``gmm40``: Algorithm 1 vs a plain reverse-KL flow trained with the exact gradient of
-the target; ``fresh_inner``: fresh vs reused inner samples) run one program per
-variant, in the same invocation. Groups (``EXPERIMENTS``):
+hyperparameters, ``flowps_jax.sweep``); where a group compares statically different
+programs (variants) they run one after the other in the same invocation: ``method``
+(METHOD.md's importance weights) vs ``tempered_weights`` (``TrainConfig.tempered_weights``)
+in the result groups, Algorithm 1 vs a plain reverse-KL flow trained with the exact
+gradient of the target in ``gmm40``, reused vs fresh inner samples in ``fresh_inner``.
+Groups (``EXPERIMENTS``):
 
-  gmm           α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone (§6.1)
+  gmm           α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone (§6.1), β = 5
   sparse_gmm    α 1.0 -> 0.5 over 1,000 epochs, then β = 1 (§6.2)
   planar2       2 links; success rate vs the exact tempered target's; branch shares
   planar7       7 links with the prior; success rate vs the MCMC reference
   gmm40         40 modes on [-50, 50]²: Algorithm 1 vs exact-gradient reverse KL
-  entropy_speed gmm, slow vs fast α decrease (Figs 6.1, 6.3)
-  inner_iters   gmm, I = 3 / 6 / 12 / 24 (Figs 6.2, 6.4; traced Hyper.inner_iters)
+  entropy_speed gmm, I-projection only, slow vs fast α decrease (Figs 6.1, 6.3)
+  inner_iters   gmm, I-projection only, I = 3 / 6 / 12 / 24 (Figs 6.2, 6.4; traced I)
   beta          sparse_gmm, β = 0.5 / 1 / 10 / 20 (Fig. 6.8)
   fresh_inner   gmm, a fresh batch per inner step (thesis) vs one batch reused
 
@@ -87,30 +89,36 @@ _COMMON = dict(pretrain_steps=2000, buffer_size=256, inner_iters=12)
 _GMM = dict(_COMMON, unscale=True)
 _SPARSE = dict(_COMMON, unscale=False)
 _PLANAR_COLUMNS = ("success_rate", "target_success_rate")
+# Two programs per result group: METHOD.md's importance weights w ∝ q̃/p, and the
+# option that tempers them, w ∝ q̃^(1/α)/p, so that the M-projection aims at the same
+# q̃^(1/α_end) as the I-projection and as the yardsticks (measured: higher precision).
+_WEIGHTS = (Variant("method"), Variant("tempered_weights", config=dict(tempered_weights=True)))
 
 EXPERIMENTS: dict[str, Experiment] = {
     "gmm": Experiment(
-        "gmm, rq-spline flow, α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone",
+        "gmm, rq-spline flow, α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone, then β = 5",
         "gmm", "coverage 1.0, precision >= 0.95 (tempered target)",
-        config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0)),
+        config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
+        variants=_WEIGHTS),
     "sparse_gmm": Experiment(
         "sparse_gmm, rq-spline flow, α 1.0 -> 0.5 over 1,000 epochs, then β = 1",
         "sparse_gmm", "coverage 1.0, precision >= 0.5",
-        config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0)),
+        config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0),
+        variants=_WEIGHTS),
     "planar2": Experiment(
         "planar, 2 links, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1",
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
         target_kwargs=dict(n_links=2), config=_SPARSE,
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0),
-        columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
+        variants=_WEIGHTS, columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
     "planar7": Experiment(
         "planar, 7 links with the prior, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1, "
-        "smaller duplicate radius (0.02)",
+        "smaller duplicate radius (0.02 in the normalised box)",
         "planar", "success rate beside the MCMC reference's",
         target_kwargs=dict(n_links=7, prior=True), config=_SPARSE,
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0,
                    p_c=float(pc_from_radius(0.02))),
-        columns=_PLANAR_COLUMNS),
+        variants=_WEIGHTS, columns=_PLANAR_COLUMNS),
     "gmm40": Experiment(
         "gmm40 on [-50, 50]², rq-spline flow (6 layers, 16 bins): Algorithm 1 (α 2.0 -> 1.0 over "
         "2,000 epochs, β = 1) vs plain reverse KL (α = 1, exact target gradient, same pre-training)",
@@ -120,15 +128,18 @@ EXPERIMENTS: dict[str, Experiment] = {
         variants=(Variant("method"),
                   Variant("reverse_kl_exact_grad", config=dict(exact_reward_gradient=True),
                           hyper=dict(alpha_start=1.0, alpha_end=1.0, decay_epochs=0.0, beta=0.0)))),
+    # The thesis's sweeps, with its settings: gmm with the I-projection only (β = 0) and
+    # the scaling undone (§6.1); sparse_gmm with the M-projection (§6.2).
     "entropy_speed": Experiment(
-        "gmm: α 0.9 -> 0.5 over 8,000 / 4,000 / 2,000 of 10,000 epochs (slow / fast), I = 12",
+        "gmm, I-projection only: α 0.9 -> 0.5 over 8,000 / 4,000 / 2,000 of 10,000 epochs, I = 12",
         "gmm", "thesis: slow keeps all modes, fast collapses onto some (Figs 6.1, 6.3)",
-        config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, beta=5.0),
+        config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, beta=0.0),
         axes=dict(decay_epochs=[8000.0, 4000.0, 2000.0]), seeds=(0, 1)),
     "inner_iters": Experiment(
-        "gmm: surrogate steps per epoch I = 3 / 6 / 12 / 24 (one program, traced I)",
+        "gmm, I-projection only: surrogate steps per epoch I = 3 / 6 / 12 / 24 (one program, traced I), "
+        "α 0.9 -> 0.5 over 8,000 epochs",
         "gmm", "thesis: too few or too many inner steps lose modes (Figs 6.2, 6.4)",
-        config=dict(_GMM, inner_iters=24), hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
+        config=dict(_GMM, inner_iters=24), hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=8000.0, beta=0.0),
         axes=dict(inner_iters=[3.0, 6.0, 12.0, 24.0]), seeds=(0, 1)),
     "beta": Experiment(
         "sparse_gmm: M-projection weight β = 0.5 / 1 / 10 / 20 after α 1.0 -> 0.5 over 1,000 epochs",
@@ -136,8 +147,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0),
         axes=dict(beta=[0.5, 1.0, 10.0, 20.0]), seeds=(0, 1)),
     "fresh_inner": Experiment(
-        "gmm: a fresh batch (and N reward evaluations) per inner step, as the thesis, vs one "
-        "batch per epoch reused for the I steps (METHOD §3 step 3)",
+        "gmm (settings of the gmm group): a fresh batch (and N reward evaluations) per inner step, "
+        "as the thesis, vs one batch per epoch reused for the I steps (METHOD §3 step 3)",
         "gmm", "reuse no worse than fresh (METHOD allows reuse only then)",
         config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
         variants=(Variant("reuse"), Variant("fresh", config=dict(fresh_inner_samples=True))),
@@ -201,9 +212,10 @@ def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, s
         log(f"  [{variant.name}] epoch {done}/{epochs} ({t_train:.0f} s): " + " ".join(
             f"{c}={np.nanmean(np.asarray(ev[c])[:n]):.3g}" for c in exp.columns if c in ev))
     final = curves[-1]
+    evaluations = np.asarray(jax.device_get(states.num_evaluations))[:n]
     rows = []
     for g, label in enumerate(grid.labels):
-        row = dict(variant=variant.name, **label)
+        row = dict(variant=variant.name, **label, reward_evaluations=int(evaluations[g]))
         row.update({k: final[k][g] for k in final if k != "epoch" and not k.startswith("train_")})
         row["epoch"] = final["epoch"]
         rows.append(row)

@@ -96,6 +96,7 @@ def policy_loss(
     buffer_x: ArrayLike,
     buffer_r: ArrayLike,
     buffer_valid: ArrayLike,
+    weight_temperature: ArrayLike = 1.0,
 ) -> tuple[jnp.ndarray, LossParts]:
     """L(θ) of METHOD.md §3 step 5 for one flow; differentiate w.r.t. ``flow_params``.
 
@@ -109,6 +110,9 @@ def policy_loss(
       num_samples: N (static).
       alpha, beta: the weights α(t), β(t) of this epoch (may be traced).
       buffer_x (M, D), buffer_r (M,), buffer_valid (M,): the buffer.
+      weight_temperature: τ in w = softmax(r(b)/τ − log p(b)); 1 (default) is
+        METHOD.md's w ∝ q̃/p; τ = α aims the M-projection at the tempered target
+        q̃^(1/α) that the I-projection aims at (an option, not the thesis).
 
     Returns:
       (loss, LossParts).
@@ -117,7 +121,8 @@ def policy_loss(
     f = reward_fn(x)
     i_terms = i_projection_terms(log_p, f, alpha)
     log_p_b = flow.log_prob(flow_params, jnp.asarray(buffer_x, jnp.float32))
-    w = importance_weights(buffer_r, log_p_b, buffer_valid)
+    tau = jnp.asarray(weight_temperature, jnp.float32)
+    w = importance_weights(jnp.asarray(buffer_r, jnp.float32) / tau, log_p_b, buffer_valid)
     m_terms = m_projection_terms(log_p_b, w, buffer_valid)
     i_loss = jnp.mean(i_terms)
     m_loss = jnp.sum(m_terms)

@@ -13,7 +13,8 @@ One epoch (METHOD.md §3), with N = ``TrainConfig.batch_size`` and I inner steps
 4. merge the epoch's evaluated samples into the buffer with the duplicate filter of
    radius ρ(p_c) (§4.4);
 5. L(θ) = mean_n[α(t) log p(x_n) − s·f(x_n)] + β(t) Σ_j w_j (−log p(b_j)) on a fresh
-   reparameterised batch, s = max(σ, 1) if ``unscale`` else 1 (§6.1);
+   reparameterised batch, s = max(σ, 1) if ``unscale`` else 1 (§6.1), and
+   w = softmax(r(b)/τ − log p(b)), τ = 1 (METHOD) or α(t) (``tempered_weights``);
 6. one Adam step on θ (skipped, and counted, if the gradient is not finite).
 
 Static settings (shapes, step counts, network sizes) live in ``TrainConfig``; the
@@ -152,6 +153,9 @@ class TrainConfig:
     flow_grad_clip: global-norm clip of the flow gradient (None: none).
     exact_reward_gradient: baseline, not Algorithm 1: the loss uses r itself (which
       must be differentiable) instead of f; the surrogate is not fitted.
+    tempered_weights: importance weights w ∝ q̃^(1/α(t)) / p instead of METHOD.md's
+      q̃ / p, so that the M-projection aims at the same tempered target as the
+      I-projection (off by default: METHOD §3 step 5 is the thesis's choice).
     """
 
     batch_size: int = 2000
@@ -173,6 +177,7 @@ class TrainConfig:
     skip_nonfinite_updates: bool = True
     flow_grad_clip: Optional[float] = None
     exact_reward_gradient: bool = False
+    tempered_weights: bool = False
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -403,7 +408,8 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             return policy_loss(
                 params, k_loss, flow=flow, reward_fn=reward_fn, num_samples=n_loss,
                 alpha=alpha, beta=beta, buffer_x=new_buffer.x, buffer_r=new_buffer.r,
-                buffer_valid=new_buffer.valid)
+                buffer_valid=new_buffer.valid,
+                weight_temperature=alpha if config.tempered_weights else 1.0)
 
         (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.flow_params)
         grad_norm = _global_norm(grads)

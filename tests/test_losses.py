@@ -119,10 +119,30 @@ def test_policy_loss_beta_zero_ignores_buffer_and_invalid_entries_do_nothing():
     flow, params, _, reward_fn, bx, br, bv = _loss_setup()
     key = jax.random.key(0)
 
+    @jax.jit
     def run(beta, bx, br):
-        return jax.jit(lambda p: policy_loss(p, key, flow=flow, reward_fn=reward_fn, num_samples=16, alpha=1.0, beta=beta, buffer_x=bx, buffer_r=br, buffer_valid=bv)[0])(params)
+        return policy_loss(params, key, flow=flow, reward_fn=reward_fn, num_samples=16, alpha=1.0, beta=beta, buffer_x=bx, buffer_r=br, buffer_valid=bv)[0]
 
     base = run(0.0, bx, br)
     np.testing.assert_allclose(run(0.0, bx * 3.0, br * 2.0), base, rtol=1e-6)
     moved = bx.at[3].set(jnp.array([-50.0, 50.0]))  # the invalid slot
     np.testing.assert_allclose(run(1.0, moved, br.at[3].set(-7.0)), run(1.0, bx, br), rtol=1e-6)
+
+
+def test_policy_loss_weight_temperature():
+    # tau rescales the rewards inside the weights only: w = softmax(r / tau - log p).
+    flow, params, _, reward_fn, bx, br, bv = _loss_setup()
+    key = jax.random.key(5)
+
+    @jax.jit
+    def m_part(tau):
+        return policy_loss(params, key, flow=flow, reward_fn=reward_fn, num_samples=8, alpha=1.0, beta=1.0, buffer_x=bx, buffer_r=br, buffer_valid=bv, weight_temperature=tau)[1].m_projection
+
+    b = np.asarray(bx, np.float64)[:3]
+    mu, log_s = np.asarray(params["mu"], np.float64), np.asarray(params["log_s"], np.float64)
+    log_pb = np.sum(-0.5 * ((b - mu) / np.exp(log_s)) ** 2 - log_s - 0.5 * np.log(2 * np.pi), -1)
+    for tau in (1.0, 0.5):
+        lw = np.asarray(br, np.float64)[:3] / tau - log_pb
+        w = np.exp(lw - lw.max())
+        w /= w.sum()
+        np.testing.assert_allclose(m_part(tau), np.sum(-w * log_pb), rtol=1e-5)

@@ -142,9 +142,10 @@ def test_one_epoch_under_jit_with_nonfinite_rewards():
         return jnp.where(x[:, 1] < -1.5, -jnp.inf, r)
 
     target = dataclasses.replace(gmm, reward=broken_reward)
-    config = dataclasses.replace(_CFG, pretrain_steps=100, pretrain_batch_size=256, pretrain_lr=1e-2)
+    config = dataclasses.replace(_CFG, pretrain_steps=100, pretrain_batch_size=256, pretrain_lr=1e-2,
+                                 tempered_weights=True)
     trainer = make_trainer(_small_flow(target, "quadratic_spline", 8), target, config)
-    state = trainer.init(jax.random.key(0), default_hyper(**{**_HYPER, "decay_epochs": 0.0}))
+    state = jax.jit(trainer.init)(jax.random.key(0), default_hyper(**{**_HYPER, "decay_epochs": 0.0}))
     epoch = jax.jit(trainer.epoch)
     state1, metrics = epoch(state, jax.random.key(1))
     state2, metrics2 = epoch(state1, jax.random.key(2))
