@@ -31,31 +31,31 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-# XLA's multi-threaded Eigen pool can deadlock inside jaxlib's batched LAPACK Cholesky
-# (ParallelBatchMap waiting on the pool it runs on; seen twice here in 500-attempt MJX calls
-# on 2 cores). Single-threaded Eigen avoids it; it only affects the CPU backend.
-if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               " --xla_cpu_multi_thread_eigen=false").strip()
+
+_T62 = dict(close_time=0.1, lift_time=0.1, hold_time=0.05)
 
 #: The physics configurations compared (GraspConfig overrides); docs/grasp.md and
 #: benchmarks/grasp_sim.md record what each one measured.
 PRESETS = {
     "default": {},
-    "v1_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8,
-                       contact_solimp=(0.95, 0.99, 0.001)),
-    "dt4_it4": dict(timestep=0.004, iterations=4, ls_iterations=4),
-    "dt4_it6": dict(timestep=0.004, iterations=6, ls_iterations=6),
-    "dt5_it8": dict(timestep=0.005, iterations=8, ls_iterations=8),
-    "dt5_it8_ls4": dict(timestep=0.005, iterations=8, ls_iterations=4),
-    "dt5_it6": dict(timestep=0.005, iterations=6, ls_iterations=6),
-    "dt5_it4": dict(timestep=0.005, iterations=4, ls_iterations=4),
-    "dt5_it8_lean": dict(timestep=0.005, iterations=8, ls_iterations=8, use_stud_pairs=False,
-                         finger_condim_floor=1),
-    "dt5_it8_elliptic": dict(timestep=0.005, iterations=8, ls_iterations=8, cone="elliptic"),
-    "dt4_it8_tf32": dict(timestep=0.004, iterations=8, ls_iterations=8,
-                         matmul_precision="default"),
-    "dt4_it8_cg": dict(timestep=0.004, iterations=8, ls_iterations=8, solver="cg"),
+    # the first and second defaults (stiff contacts; implicit joint damping, finger kp 4000)
+    "v1_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, implicit_damping=True,
+                       finger_kp=4000.0, contact_solimp=(0.95, 0.99, 0.001), **_T62),
+    "v2_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, implicit_damping=True,
+                       finger_kp=4000.0, **_T62),
+    # the third default: 62 steps of 4 ms, 8 line-search steps (explicit damping, kp 2000)
+    "v3_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, close_time=0.1,
+                       lift_time=0.1, hold_time=0.05),
+    "dt4_it4": dict(timestep=0.004, iterations=4, ls_iterations=4, **_T62),
+    "dt4_it6": dict(timestep=0.004, iterations=6, ls_iterations=6, **_T62),
+    # 40 steps of 5 ms (the default timeline) with other solver settings / contact sets
+    "it8_ls8": dict(iterations=8, ls_iterations=8),
+    "it6_ls4": dict(iterations=6, ls_iterations=4),
+    "it4_ls4": dict(iterations=4, ls_iterations=4),
+    "lean": dict(use_stud_pairs=False, finger_condim_floor=1),
+    "elliptic": dict(cone="elliptic"),
+    "tf32": dict(matmul_precision="default"),
+    "cg": dict(solver="cg"),
 }
 
 

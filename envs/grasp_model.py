@@ -88,8 +88,11 @@ class GraspConfig:
     """Settings of one grasp attempt; every default is justified in docs/grasp.md.
 
     Physics:
-      timestep: s.  integrator: "euler" (semi-implicit, joint damping implicit) or
-      "implicitfast".  cone: "pyramidal" or "elliptic".  solver: "newton" or "cg".
+      timestep: s.  integrator: "euler" (semi-implicit) or "implicitfast".
+      implicit_damping: with "euler", integrate the joint damping implicitly (MuJoCo's default;
+      it refactors the mass matrix every step, a Cholesky that jaxlib 0.10's CPU backend can
+      deadlock on when it runs beside the solver's, see docs/grasp.md); off by default: the
+      servos' damping is stable explicitly at these gains.  cone: "pyramidal" or "elliptic".  solver: "newton" or "cg".
       iterations, ls_iterations: constraint-solver and line-search iteration caps.
       contact_timeconst: solref time constant of all contact pairs (s); 0 means 2 * timestep
       (the stiffest that MuJoCo's reference safety allows).  contact_dampratio: solref's
@@ -117,12 +120,13 @@ class GraspConfig:
       products; "default": the backend's choice, TF32 on recent NVIDIA GPUs).
     """
 
-    timestep: float = 0.004
+    timestep: float = 0.005
     integrator: str = "euler"
+    implicit_damping: bool = False
     cone: str = "pyramidal"
     solver: str = "newton"
     iterations: int = 8
-    ls_iterations: int = 8
+    ls_iterations: int = 4
     contact_timeconst: float = 0.0
     contact_dampratio: float = 1.0
     contact_solimp: tuple = (0.9, 0.95, 0.001)
@@ -131,12 +135,12 @@ class GraspConfig:
     finger_condim_floor: int = 3
     use_stud_pairs: bool = True
     finger_force: float = 2.0
-    finger_kp: float = 4000.0
+    finger_kp: float = 2000.0
     finger_damping: float = 5.0
     mount_bandwidth: float = 100.0
-    close_time: float = 0.1
-    lift_time: float = 0.1
-    hold_time: float = 0.05
+    close_time: float = 0.09
+    lift_time: float = 0.08
+    hold_time: float = 0.03
     lift_height: float = 0.1
     success_lift: float = 0.05
     contact_tol: float = 0.001
@@ -189,10 +193,12 @@ class GraspConfig:
                 self.contact_solimp[1] < 1:
             raise ValueError(f"GraspConfig.contact_solimp must be (dmin, dmax, width) with "
                              f"0 < dmin <= dmax < 1, got {self.contact_solimp!r}")
-        if self.mount_bandwidth * self.timestep > 0.6:
+        implicit = self.implicit_damping or self.integrator == "implicitfast"
+        omega = self.mount_bandwidth
+        if not _servo_stable(omega ** 2, 2 * omega, self.timestep, implicit):
             raise ValueError(
-                f"GraspConfig.mount_bandwidth * timestep must be <= 0.6 for a stable servo, got "
-                f"{self.mount_bandwidth} * {self.timestep}")
+                f"GraspConfig.mount_bandwidth {omega} rad/s is too stiff for timestep "
+                f"{self.timestep} (the critically damped mount servo would be unstable)")
         if self.success_lift > self.lift_height:
             raise ValueError(f"GraspConfig.success_lift {self.success_lift} exceeds "
                              f"lift_height {self.lift_height}")
@@ -207,17 +213,26 @@ class GraspConfig:
         if self.impl != "jax":
             raise ValueError(f"GraspConfig.impl must be 'jax', got {self.impl!r}")
         # the finger servo with both fingers on the tendon: stiffness 2 kp per finger, mass
-        # m_f + armature; semi-implicit Euler with implicit damping b is stable while
-        # dt^2 2 kp / m < 2 (2 + dt b / m).
+        # 20 g + 30 g armature
         m_f = 0.05
-        dt = self.timestep
-        if dt * dt * 2 * self.finger_kp / m_f >= 2 * (2 + dt * self.finger_damping / m_f):
-            raise ValueError(f"GraspConfig.finger_kp {self.finger_kp} is unstable at timestep {dt}")
+        if not _servo_stable(2 * self.finger_kp / m_f, self.finger_damping / m_f, self.timestep,
+                             implicit):
+            raise ValueError(f"GraspConfig.finger_kp {self.finger_kp} / finger_damping "
+                             f"{self.finger_damping} are unstable at timestep {self.timestep}")
 
     @property
     def num_steps(self) -> int:
         """Physics steps of one attempt: (close + lift + hold) / timestep, rounded."""
         return int(round((self.close_time + self.lift_time + self.hold_time) / self.timestep))
+
+
+def _servo_stable(k: float, b: float, dt: float, implicit_damping: bool) -> bool:
+    """Stability of x'' = -k x - b x' (per unit mass) under MuJoCo's semi-implicit Euler, with
+    a 30% margin: implicit damping needs dt^2 k < 2 (2 + dt b); explicit damping
+    dt^2 k < 4 - 2 dt b (and dt b < 2)."""
+    kh, bh = dt * dt * k, dt * b
+    bound = 2 * (2 + bh) if implicit_damping else 4 - 2 * bh
+    return bh < 2 and kh < 0.7 * bound
 
 
 class GraspModels(NamedTuple):
@@ -244,6 +259,11 @@ def _configure_spec(spec: mujoco.MjSpec, config: GraspConfig, servo: tuple | Non
     opt.solver = int(_SOLVERS[config.solver])
     opt.iterations = config.iterations
     opt.ls_iterations = config.ls_iterations
+    eulerdamp = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+    if config.integrator == "euler" and not config.implicit_damping:
+        opt.disableflags |= eulerdamp
+    else:
+        opt.disableflags &= ~eulerdamp
     timeconst = config.contact_timeconst or 2 * config.timestep
     solimp = list(config.contact_solimp) + [0.5, 2.0]
     for pair in spec.pairs:

@@ -28,8 +28,8 @@
 -->
 <mujoco model="grasp_scene">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.004" integrator="Euler" cone="pyramidal" solver="Newton"
-          iterations="8" ls_iterations="8" gravity="0 0 -9.81"/>
+  <option timestep="0.005" integrator="Euler" cone="pyramidal" solver="Newton"
+          iterations="8" ls_iterations="4" gravity="0 0 -9.81"/>
 
   <visual>
     <global offwidth="640" offheight="480"/>
@@ -149,7 +149,7 @@
     <position name="mount_yaw" joint="mount_yaw" kp="160"/>
     <position name="mount_pitch" joint="mount_pitch" kp="160"/>
     <position name="mount_roll" joint="mount_roll" kp="160"/>
-    <position name="gripper" tendon="opening" kp="4000" forcelimited="true" forcerange="-2 2"
+    <position name="gripper" tendon="opening" kp="2000" forcelimited="true" forcerange="-2 2"
               ctrlrange="0 0.08"/>
   </actuator>
 

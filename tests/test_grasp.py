@@ -292,3 +292,5 @@ def test_grasp_targets(rollout, config):
     assert float(metrics["num_yaw_modes"]) >= 2   # yaw ~ 0 and yaw ~ pi
     with pytest.raises(ValueError, match="grasp9"):
         grasp.make_grasp_target("grasp9")
+    with pytest.raises(ValueError, match="bogus"):
+        grasp.make_grasp_target("grasp7", bogus=1.0)
