@@ -76,12 +76,12 @@
 
     <!-- hand on the virtual mount; parked 0.3 m above the brick in the model's default pose -->
     <body name="hand" pos="0 0 0" gravcomp="1">
-      <joint name="mount_x" type="slide" axis="1 0 0" damping="310" armature="1"/>
-      <joint name="mount_y" type="slide" axis="0 1 0" damping="310" armature="1"/>
-      <joint name="mount_z" type="slide" axis="0 0 1" damping="310" armature="1"/>
-      <joint name="mount_yaw" type="hinge" axis="0 0 1" damping="2.5" armature="0.01"/>
-      <joint name="mount_pitch" type="hinge" axis="0 1 0" damping="2.5" armature="0.01"/>
-      <joint name="mount_roll" type="hinge" axis="1 0 0" damping="2.5" armature="0.01"/>
+      <joint name="mount_x" type="slide" axis="1 0 0" damping="248" armature="1"/>
+      <joint name="mount_y" type="slide" axis="0 1 0" damping="248" armature="1"/>
+      <joint name="mount_z" type="slide" axis="0 0 1" damping="248" armature="1"/>
+      <joint name="mount_yaw" type="hinge" axis="0 0 1" damping="2.1" armature="0.01"/>
+      <joint name="mount_pitch" type="hinge" axis="0 1 0" damping="2.1" armature="0.01"/>
+      <joint name="mount_roll" type="hinge" axis="1 0 0" damping="2.1" armature="0.01"/>
       <inertial pos="0 0 0.046" mass="0.2" diaginertia="1.7e-4 3e-5 1.9e-4"/>
       <geom name="palm" class="collider" type="box" size="0.02 0.05 0.008" pos="0 0 0.046"/>
       <geom name="palm_visual" class="visual" type="box" size="0.02 0.05 0.008" pos="0 0 0.046" material="hand"/>
@@ -143,12 +143,12 @@
   </contact>
 
   <actuator>
-    <position name="mount_x" joint="mount_x" kp="19400"/>
-    <position name="mount_y" joint="mount_y" kp="19400"/>
-    <position name="mount_z" joint="mount_z" kp="19400"/>
-    <position name="mount_yaw" joint="mount_yaw" kp="160"/>
-    <position name="mount_pitch" joint="mount_pitch" kp="160"/>
-    <position name="mount_roll" joint="mount_roll" kp="160"/>
+    <position name="mount_x" joint="mount_x" kp="12400"/>
+    <position name="mount_y" joint="mount_y" kp="12400"/>
+    <position name="mount_z" joint="mount_z" kp="12400"/>
+    <position name="mount_yaw" joint="mount_yaw" kp="105"/>
+    <position name="mount_pitch" joint="mount_pitch" kp="105"/>
+    <position name="mount_roll" joint="mount_roll" kp="105"/>
     <position name="gripper" tendon="opening" kp="2000" forcelimited="true" forcerange="-2 2"
               ctrlrange="0 0.08"/>
   </actuator>

@@ -294,3 +294,11 @@ def test_grasp_targets(rollout, config):
         grasp.make_grasp_target("grasp9")
     with pytest.raises(ValueError, match="bogus"):
         grasp.make_grasp_target("grasp7", bogus=1.0)
+
+
+def test_damping_is_explicit_by_default():
+    """Euler without implicit damping: no second Cholesky per step (docs/grasp.md)."""
+    flag = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+    assert gm.build_models(grasp.GraspConfig()).sim.opt.disableflags & flag
+    implicit = gm.build_models(grasp.GraspConfig(implicit_damping=True)).sim
+    assert not implicit.opt.disableflags & flag
