@@ -16,6 +16,7 @@ Groups (``EXPERIMENTS``):
   sparse_gmm    α 1.0 -> 0.5 over 1,000 epochs, then β = 1 (§6.2)
   planar2       2 links; success rate vs the exact tempered target's; branch shares
   planar7       7 links with the prior; success rate vs the MCMC reference
+  planar7_noprior  the same without the prior (where the target's successes carry mass)
   gmm40         40 modes on [-50, 50]²: Algorithm 1 vs exact-gradient reverse KL
   entropy_speed gmm, I-projection only, slow vs fast α decrease (Figs 6.1, 6.3)
   inner_iters   gmm, I-projection only, I = 3 / 6 / 12 / 24 (Figs 6.2, 6.4; traced I)
@@ -64,6 +65,9 @@ class Variant:
     flow: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     hyper: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    # fresh inner samples at the reward-evaluation budget of one batch per epoch:
+    # N / I samples per inner step, the loss batch kept at N
+    split_batch: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +97,9 @@ _PLANAR_COLUMNS = ("success_rate", "target_success_rate")
 # option that tempers them, w ∝ q̃^(1/α)/p, so that the M-projection aims at the same
 # q̃^(1/α_end) as the I-projection and as the yardsticks (measured: higher precision).
 _WEIGHTS = (Variant("method"), Variant("tempered_weights", config=dict(tempered_weights=True)))
+# The gmm sweeps as the thesis ran them (σ-scaling undone in the loss, §6.1) and with
+# the scaling kept (the smoothing of §4.3 acting as an annealing while σ > 1).
+_SCALING = (Variant("sigma_undone"), Variant("sigma_kept", config=dict(unscale=False)))
 
 EXPERIMENTS: dict[str, Experiment] = {
     "gmm": Experiment(
@@ -119,6 +126,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0,
                    p_c=float(pc_from_radius(0.02))),
         variants=_WEIGHTS, columns=_PLANAR_COLUMNS),
+    "planar7_noprior": Experiment(
+        "planar, 7 links without the prior (the informative 7-D case: the exact target's rate is "
+        "0.54 at α = 0.5; with the prior it is 4e-6, benchmarks/planar_mcmc.md), settings of planar7",
+        "planar", "success rate beside the MCMC reference's",
+        target_kwargs=dict(n_links=7, prior=False), config=_SPARSE,
+        hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0,
+                   p_c=float(pc_from_radius(0.02))),
+        variants=_WEIGHTS, columns=_PLANAR_COLUMNS),
     "gmm40": Experiment(
         "gmm40 on [-50, 50]², rq-spline flow (6 layers, 16 bins): Algorithm 1 (α 2.0 -> 1.0 over "
         "2,000 epochs, β = 1) vs plain reverse KL (α = 1, exact target gradient, same pre-training)",
@@ -134,24 +149,26 @@ EXPERIMENTS: dict[str, Experiment] = {
         "gmm, I-projection only: α 0.9 -> 0.5 over 8,000 / 4,000 / 2,000 of 10,000 epochs, I = 12",
         "gmm", "thesis: slow keeps all modes, fast collapses onto some (Figs 6.1, 6.3)",
         config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, beta=0.0),
-        axes=dict(decay_epochs=[8000.0, 4000.0, 2000.0]), seeds=(0, 1)),
+        axes=dict(decay_epochs=[8000.0, 4000.0, 2000.0]), seeds=(0, 1), variants=_SCALING),
     "inner_iters": Experiment(
         "gmm, I-projection only: surrogate steps per epoch I = 3 / 6 / 12 / 24 (one program, traced I), "
         "α 0.9 -> 0.5 over 8,000 epochs",
         "gmm", "thesis: too few or too many inner steps lose modes (Figs 6.2, 6.4)",
         config=dict(_GMM, inner_iters=24), hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=8000.0, beta=0.0),
-        axes=dict(inner_iters=[3.0, 6.0, 12.0, 24.0]), seeds=(0, 1)),
+        axes=dict(inner_iters=[3.0, 6.0, 12.0, 24.0]), seeds=(0, 1), variants=_SCALING),
     "beta": Experiment(
         "sparse_gmm: M-projection weight β = 0.5 / 1 / 10 / 20 after α 1.0 -> 0.5 over 1,000 epochs",
         "sparse_gmm", "thesis: small β spreads, large β cannot sharpen; β = 1 best (Fig. 6.8)",
         config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0),
         axes=dict(beta=[0.5, 1.0, 10.0, 20.0]), seeds=(0, 1)),
     "fresh_inner": Experiment(
-        "gmm (settings of the gmm group): a fresh batch (and N reward evaluations) per inner step, "
-        "as the thesis, vs one batch per epoch reused for the I steps (METHOD §3 step 3)",
+        "gmm (settings of the gmm group): one batch per epoch reused for the I steps (METHOD §3 "
+        "step 3) vs a fresh batch of N per inner step, as the thesis (I x N evaluations), vs fresh "
+        "batches of N / I (the same N evaluations per epoch)",
         "gmm", "reuse no worse than fresh (METHOD allows reuse only then)",
         config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
-        variants=(Variant("reuse"), Variant("fresh", config=dict(fresh_inner_samples=True))),
+        variants=(Variant("reuse"), Variant("fresh", config=dict(fresh_inner_samples=True)),
+                  Variant("fresh_equal_evaluations", config=dict(fresh_inner_samples=True), split_batch=True)),
         seeds=(0, 1), columns=("coverage", "precision", "emc", "mmd2", "surrogate_mse")),
 }
 
@@ -181,7 +198,10 @@ def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, s
     overrides = dict(batch_size=batch)
     if pretrain_steps is not None:
         overrides["pretrain_steps"] = pretrain_steps
-    config = TrainConfig(**{**exp.config, **overrides, **variant.config})
+    settings = {**exp.config, **overrides, **variant.config}
+    if variant.split_batch:
+        settings.update(batch_size=max(1, batch // settings["inner_iters"]), loss_batch_size=batch)
+    config = TrainConfig(**settings)
     trainer = make_trainer(flow, target, config)
     base = default_hyper(**_scaled(dict(exp.hyper, **variant.hyper), time_scale))
     axes = {k: [(_scaled({k: v}, time_scale)[k]) for v in vs] for k, vs in exp.axes.items()}

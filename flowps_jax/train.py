@@ -43,6 +43,7 @@ from jax.typing import ArrayLike
 
 from flowps_jax.buffer import BufferState, make_buffer, pc_from_radius, radius_from_pc
 from flowps_jax.losses import policy_loss
+from flowps_jax.pretrain import pretrain_uniform
 from flowps_jax.schedules import alpha_schedule, beta_schedule
 from flowps_jax.surrogate import ACTIVATIONS, make_surrogate, scale_rewards
 
@@ -321,8 +322,6 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         k_flow, k_pre, k_sur, k_run = jax.random.split(key, 4)
         flow_params = flow.init(k_flow)
         if config.pretrain_steps > 0:
-            from flowps_jax.pretrain import pretrain_uniform
-
             flow_params, _ = pretrain_uniform(
                 flow, flow_params, k_pre, low, high,
                 steps=config.pretrain_steps, batch_size=config.pretrain_batch_size,
