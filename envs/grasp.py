@@ -199,12 +199,16 @@ def count_yaw_modes(yaw: jax.Array, mask: jax.Array, num_bins: int = 36,
     return jnp.where(jnp.all(occupied), 1, runs).astype(jnp.int32)
 
 
-def make_grasp_target(name: str, config: GraspConfig | None = None, **kwargs):
+def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: str = "mjx",
+                      **kwargs):
     """The ``grasp7`` / ``grasp3`` targets of the registry (envs/__init__.py).
 
     Args:
       name: "grasp7" (x = (px, py, pz, roll, pitch, yaw, gap)) or "grasp3" (x = (px, py, yaw)).
       config: a GraspConfig; alternatively its fields as keyword arguments.
+      backend: "mjx" (default: the MJX rollout, one XLA program, the GPU path) or "mujoco"
+        (plain MuJoCo on all host threads through ``jax.pure_callback``,
+        ``envs/grasp_host.py``; about 12x faster than MJX on a CPU machine).
     Returns:
       envs.targets.Target with reward r(x) (N,) float32 and evaluate(key, x, log_prob_fn,
       alpha) -> success_rate, mean_reward, mean_lift, start_penetration_rate, nonfinite_rate,
@@ -218,13 +222,20 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, **kwargs):
     fields = [f.name for f in dataclasses.fields(GraspConfig)]
     unknown = sorted(set(kwargs) - set(fields))
     if unknown:
-        raise ValueError(f"target {name!r} takes no argument(s) {unknown}; accepted: config, "
+        raise ValueError(f"target {name!r} takes no argument(s) {unknown}; accepted: config, backend, "
                          f"{', '.join(fields)}")
     if config is None:
         config = GraspConfig(**kwargs)
     elif kwargs:
         raise ValueError(f"pass either config or GraspConfig fields, got both: {sorted(kwargs)}")
-    rollout = make_rollout(config)
+    if backend == "mjx":
+        rollout = make_rollout(config)
+    elif backend == "mujoco":
+        from envs.grasp_host import make_host_rollout
+
+        rollout = make_host_rollout(config)
+    else:
+        raise ValueError(f"unknown grasp backend {backend!r}; valid: mjx, mujoco")
     if name == "grasp7":
         dim, low, high = 7, GRASP7_LOW, GRASP7_HIGH
         to7 = lambda x: x  # noqa: E731
@@ -249,7 +260,7 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, **kwargs):
             "num_yaw_modes": count_yaw_modes(yaw, success).astype(jnp.float32),
         }
 
-    info = {"config": config, "rollout": rollout, "to_grasp7": to7,
+    info = {"config": config, "rollout": rollout, "backend": backend, "to_grasp7": to7,
             "reference": lambda x: reference_rollout(np.asarray(to7(jnp.asarray(x))), config),
             "brick_centre": gm.BRICK_CENTRE.copy()}
     return Target(name=name, dim=dim, low=low.copy(), high=high.copy(), reward=reward,
