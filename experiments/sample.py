@@ -50,8 +50,13 @@ from flowps_jax import checkpoint as ckpt
 __all__ = ["load_run", "success_fn", "importance_ranking", "retry_success", "sample", "main"]
 
 
-def load_run(workdir: str):
-    """(RunConfig, Built, TrainState) of the latest checkpoint in ``workdir``."""
+def load_run(workdir: str, simulator: str | None = None):
+    """(RunConfig, Built, TrainState) of the latest checkpoint in ``workdir``.
+
+    ``simulator`` ("mjx" or "mujoco", grasp targets only) replaces the run's grasp backend
+    (``envs.grasp.make_grasp_target``): a policy trained with MJX on a GPU re-evaluates in
+    plain MuJoCo on a CPU machine, about 12x faster there. The policy itself is unchanged.
+    """
     if not os.path.isdir(workdir):
         raise ckpt.CheckpointError(f"no run directory {workdir}")
     with ckpt.Checkpointer(workdir, read_only=True) as reader:
@@ -60,6 +65,13 @@ def load_run(workdir: str):
             cfg = configs.from_dict(saved)
         except (configs.ConfigError, TypeError) as err:
             raise ckpt.CheckpointError(f"config of the checkpoint in {workdir} is not a run config ({err})") from None
+        if simulator:
+            if cfg.target not in ("grasp3", "grasp7"):
+                raise configs.ConfigError(f"--simulator applies to grasp targets; {workdir} trained {cfg.target!r}")
+            if simulator not in ("mjx", "mujoco"):
+                raise configs.ConfigError(f"--simulator must be mjx or mujoco, got {simulator!r}")
+            kwargs = {**dict(cfg.target_kwargs), "backend": simulator}
+            cfg = configs.from_dict({**cfg.to_dict(), "target_kwargs": kwargs})
         built = configs.build(cfg)
         abstract = jax.eval_shape(built.trainer.init, jax.random.key(cfg.seed), built.hyper)
         state, _ = reader.restore(abstract)
@@ -169,7 +181,7 @@ def _ranking_md(rows_a, rows_b) -> str:
 
 def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, reevaluate: bool = False,
            top_k: int = 0, retries: int = 10, retry_noise: float = 0.01, render: bool = False, seed: int = 0,
-           eval_batch: int = 500, log: Callable[[str], None] = print) -> dict:
+           eval_batch: int = 500, simulator: str | None = None, log: Callable[[str], None] = print) -> dict:
     """Samples (and re-evaluates, ranks, renders) the policy of ``workdir``; returns the npz arrays."""
     for name, v in (("num_samples", num_samples), ("retries", retries), ("eval_batch", eval_batch)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -184,7 +196,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         raise configs.ConfigError(f"--retry_noise must be >= 0, got {retry_noise!r}")
     from flowps_jax import plotting  # matplotlib only once there is something to draw
 
-    cfg, built, state = load_run(workdir)
+    cfg, built, state = load_run(workdir, simulator)
     target, flow = built.target, built.flow
     if render and target.name not in ("grasp3", "grasp7"):
         raise configs.ConfigError(f"--render draws grasp attempts; target {target.name!r} has none")
@@ -209,6 +221,12 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
             arrays["success"] = success.astype(bool)
         log(f"re-evaluated {num_samples} samples: mean reward {arrays['reward'].mean():.4g}" + (
             f", success rate {arrays['success'].mean():.3f}" if "success" in arrays else ""))
+        if target.name in ("grasp3", "grasp7"):
+            from envs.grasp import count_yaw_modes
+
+            yaw = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))[:, 5]
+            arrays["num_yaw_modes"] = np.int32(count_yaw_modes(jnp.asarray(yaw), jnp.asarray(arrays["success"])))
+            log(f"distinct yaw modes among successes: {int(arrays['num_yaw_modes'])}")
 
     if top_k:
         by_sur = np.argsort(-arrays["surrogate"], kind="stable")[:top_k]
@@ -281,7 +299,8 @@ def main(argv) -> int:
         if not fv.workdir:
             raise configs.ConfigError("--workdir is required (a run's work directory or a folder in models/)")
         sample(fv.workdir, num_samples=fv.num_samples, out=fv.out, reevaluate=fv.reevaluate, top_k=fv.top_k,
-               retries=fv.retries, retry_noise=fv.retry_noise, render=fv.render, seed=fv.seed)
+               retries=fv.retries, retry_noise=fv.retry_noise, render=fv.render, seed=fv.seed,
+               simulator=fv.simulator or None)
     except configs.ConfigError as err:
         print(f"sample.py: error: {err}", file=sys.stderr)
         return 2
@@ -303,6 +322,8 @@ def _define_flags() -> None:
     flags.DEFINE_float("retry_noise", 0.01, "re-try noise: standard deviation as a share of the box width")
     flags.DEFINE_boolean("render", False, "render the top-k attempts by surrogate (grasp targets)")
     flags.DEFINE_integer("seed", 0, "seed of the samples")
+    flags.DEFINE_string("simulator", None, "grasp targets: re-evaluate with 'mjx' or 'mujoco' (plain MuJoCo, "
+                        "fast on a CPU) instead of the run's own backend")
 
 
 if __name__ == "__main__":

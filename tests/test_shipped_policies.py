@@ -34,3 +34,28 @@ def test_shipped_policy_top_samples_succeed(name):
     x7 = np.asarray(expand_grasp3(x_top)) if name == "grasp3" else x_top
     _, success, _ = reference_rollout(x7)
     assert np.mean(success) >= 0.8, f"{name}: top-10 by surrogate succeeded {np.mean(success):.2f}"
+
+
+@pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
+def test_sample_script_reevaluates_a_shipped_policy_in_plain_mujoco(tmp_path):
+    from experiments.sample import sample
+
+    name = SHIPPED[0]
+    out = tmp_path / "s.npz"
+    arrays = sample(os.path.join(MODELS, name), num_samples=200, out=str(out), reevaluate=True, top_k=5,
+                    retries=2, simulator="mujoco", eval_batch=200, log=lambda _: None)
+    assert out.exists() and (tmp_path / "ranking.md").exists() and (tmp_path / "samples.png").exists()
+    assert arrays["success"].shape == (200,) and arrays["success"].mean() >= 0.5
+    assert int(arrays["num_yaw_modes"]) >= 2
+    assert arrays["top_surrogate_retry_success"].shape == (5,)
+    assert arrays["top_surrogate_retry_success"].mean() >= 0.8
+
+
+def test_simulator_override_rejects_an_unknown_backend():
+    from experiments import configs
+    from experiments.sample import load_run
+
+    name = SHIPPED[0] if SHIPPED else None
+    if name:
+        with pytest.raises(configs.ConfigError, match="--simulator must be mjx or mujoco, got 'bullet'"):
+            load_run(os.path.join(MODELS, name), "bullet")
