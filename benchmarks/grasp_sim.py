@@ -53,6 +53,8 @@ PRESETS = {
     "it6_ls4": dict(iterations=6, ls_iterations=4),
     "it4_ls4": dict(iterations=4, ls_iterations=4),
     "lean": dict(use_stud_pairs=False, finger_condim_floor=1),
+    # it4_ls4 and lean together
+    "fast": dict(iterations=4, ls_iterations=4, use_stud_pairs=False, finger_condim_floor=1),
     "elliptic": dict(cone="elliptic"),
     "tf32": dict(matmul_precision="default"),
     "cg": dict(solver="cg"),

@@ -211,9 +211,17 @@ class Checkpointer:
 
 
 def _abstract(leaf: Any) -> jax.ShapeDtypeStruct:
-    if isinstance(leaf, jax.ShapeDtypeStruct):
-        return leaf
-    return jax.ShapeDtypeStruct(jax.numpy.shape(leaf), jax.numpy.result_type(leaf))
+    """A restore target on this process's default device.
+
+    The sharding is explicit so that a checkpoint written on another topology (trained on a
+    GPU, sampled on a CPU machine) restores onto the devices at hand; without it orbax
+    refuses with "Topology mismatch".
+    """
+    sharding = getattr(leaf, "sharding", None)
+    if sharding is None:
+        sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.ShapeDtypeStruct(jax.numpy.shape(leaf), leaf.dtype if hasattr(leaf, "dtype") else
+                                jax.numpy.result_type(leaf), sharding=sharding)
 
 
 def open_checkpointer(workdir: str | os.PathLike, **kwargs) -> Checkpointer:

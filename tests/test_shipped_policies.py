@@ -4,7 +4,8 @@ Each folder in models/ is a run directory (config.json + checkpoints/) written b
 experiments/train.py. The test reloads it with orbax exactly as experiments/sample.py
 does, draws policy samples, ranks them by the surrogate (the thesis's ranking, §6.4)
 and re-simulates the top ones in plain MuJoCo on the CPU (envs.grasp.reference_rollout,
-the reference the MJX rollout is checked against).
+the reference the MJX rollout is checked against). models/grasp3 was written on an H100, so
+this also checks that a GPU checkpoint restores on a CPU machine.
 """
 
 import os
