@@ -363,4 +363,7 @@ def plot_policy(target, policy_log_fn: ArrayFn | None, policy_x: np.ndarray, pat
         return plot_density_pair(lambda x: reward(x) / alpha, policy_log_fn, low, high, path,
                                  titles=(f"target $\\tilde q^{{1/\\alpha}}$, α={alpha:g}", "policy"),
                                  suptitle=suptitle, resolution=resolution)
-    return plot_marginals(policy_x, low, high, path, suptitle=suptitle)
+    names = None
+    if name == "grasp7":  # METHOD §5's action
+        names = ["$p_x$ (m)", "$p_y$ (m)", "$p_z$ (m)", "roll (rad)", "pitch (rad)", "yaw (rad)", "gap (m)"]
+    return plot_marginals(policy_x, low, high, path, names=names, suptitle=suptitle)
