@@ -62,3 +62,19 @@ def test_nonfinite_actions_fail_cleanly_on_the_host_backend():
 def test_unknown_backend_is_a_one_line_error():
     with pytest.raises(ValueError, match="unknown grasp backend 'bullet'; valid: mjx, mujoco"):
         grasp.make_grasp_target("grasp3", backend="bullet")
+
+
+def test_training_epochs_run_with_the_host_backend_inside_the_jitted_scan():
+    from flowps_jax.flows import make_flow
+    from flowps_jax.train import TrainConfig, default_hyper, make_trainer
+
+    target = envs.make_target("grasp3", backend="mujoco")
+    flow = make_flow("rq_spline", 3, num_layers=2, hidden=16, box=(target.low, target.high))
+    trainer = make_trainer(flow, target, TrainConfig(batch_size=32, inner_iters=2, buffer_size=16))
+    state = trainer.init(jax.random.PRNGKey(0), default_hyper(alpha_start=1.0, decay_epochs=1.0))
+    calls = target.info["rollout"].num_calls
+    state, metrics = jax.jit(trainer.run_chunk, static_argnums=1)(state, 3)
+    assert target.info["rollout"].num_calls == calls + 3  # one simulation of 32 attempts per epoch
+    assert int(state.epoch) == 3 and int(state.num_evaluations) == 96
+    assert np.all(np.isfinite(np.asarray(metrics["loss"])))
+    assert np.all(np.asarray(metrics["reward_max"]) <= 2.08)  # r = s + r_l <= log N(0; 0, v)
