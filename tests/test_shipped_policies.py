@@ -19,6 +19,11 @@ from experiments.sample import _surrogate_of, load_run
 
 MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
 SHIPPED = [name for name in ("grasp3", "grasp7") if os.path.isdir(os.path.join(MODELS, name))]
+# Required share of the top-10 by surrogate that grasp in one try. grasp3's policy succeeds
+# 81% of the time and its top-25 250 of 250 re-tries; grasp7's policy only 11% (BENCHMARKS.md),
+# its top-10 by surrogate 6-8 of 10 over five seeds, so 4 of 10 is far above the policy's own
+# rate (P(>= 4 of 10 | p = 0.11) = 2%) and fails if the surrogate ranking stops meaning anything.
+MIN_TOP10 = {"grasp3": 0.8, "grasp7": 0.4}
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
@@ -34,7 +39,7 @@ def test_shipped_policy_top_samples_succeed(name):
     x_top = np.asarray(x)[top]
     x7 = np.asarray(expand_grasp3(x_top)) if name == "grasp3" else x_top
     _, success, _ = reference_rollout(x7)
-    assert np.mean(success) >= 0.8, f"{name}: top-10 by surrogate succeeded {np.mean(success):.2f}"
+    assert np.mean(success) >= MIN_TOP10[name], f"{name}: top-10 by surrogate succeeded {np.mean(success):.2f}"
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
