@@ -21,9 +21,9 @@ MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 SHIPPED = [name for name in ("grasp3", "grasp7") if os.path.isdir(os.path.join(MODELS, name))]
 # Required share of the top-10 by surrogate that grasp in one try. grasp3's policy succeeds
 # 81% of the time and its top-25 250 of 250 re-tries; grasp7's policy only 11% (BENCHMARKS.md),
-# its top-10 by surrogate 5-8 of 10 over five seeds, so 4 of 10 is far above the policy's own
-# rate (P(>= 4 of 10 | p = 0.11) = 2%) and fails if the surrogate ranking stops meaning anything.
-MIN_TOP10 = {"grasp3": 0.8, "grasp7": 0.4}
+# its top-10 by surrogate 8-10 of 10 over five seeds, so 6 of 10 is far above the policy's own
+# rate (P(>= 6 of 10 | p = 0.11) < 1e-3) and fails if the surrogate ranking stops meaning anything.
+MIN_TOP10 = {"grasp3": 0.8, "grasp7": 0.6}
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
