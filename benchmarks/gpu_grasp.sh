@@ -1,27 +1,33 @@
 #!/usr/bin/env bash
 # GPU calls of issues 5 and 7 (one 10-minute device command each; see BENCHMARKS.md).
-#   bash benchmarks/gpu_grasp.sh train7 SECONDS   # grasp7 training, resumes from gpu_runs/grasp7
+#   bash benchmarks/gpu_grasp.sh train7 SECONDS   # grasp7 training (gpu_runs/grasp7b's settings)
 #   bash benchmarks/gpu_grasp.sh train3 SECONDS   # grasp3 training (current physics)
 #   bash benchmarks/gpu_grasp.sh sim SECONDS      # grasp_sim benchmark (simulator alone)
 #   bash benchmarks/gpu_grasp.sh sample NAME      # top-25 x 10 re-tries + de-biased ranking
-# Work directories live in gpu_runs/ (git-ignored, carried back and forth as needed);
-# logs and tarballs go to $OUT.
+# Training resumes from its work directory in gpu_runs/ (git-ignored, carried back and forth
+# as needed) when it holds a checkpoint; logs and tarballs go to $OUT.
 set -u
 out=${OUT:-gpu_out}; mkdir -p "$out" gpu_runs
 export PYTHONUNBUFFERED=1
 phase=$1; shift
+
+# train NAME SECONDS FLAGS...: experiments.train with the flags shared by both tasks
+train() {
+  local name=$1 limit=$2; shift 2
+  timeout "$limit" python3 -m experiments.train --chunk=50 --checkpoint_every=50 \
+    --keep_checkpoints=2 --alpha_start=1.0 --alpha_end=0.5 --pretrain_steps=1000 \
+    --workdir="gpu_runs/$name" --noprogress "$@" 2>&1 | grep -v -i warp \
+    | tee "$out/train_$name.log" | tail -n 8
+}
+
 case $phase in
   train7)
-    timeout "$1" python3 -m experiments.train --target=grasp7 --epochs=${G7_EPOCHS:-3000} --chunk=50 \
-      --checkpoint_every=50 --keep_checkpoints=2 --alpha_start=1.0 --alpha_end=0.5 \
-      --decay_epochs=${G7_DECAY:-1000} --beta=1.0 --pretrain_steps=1000 --workdir=gpu_runs/grasp7 \
-      --noprogress 2>&1 | grep -v -i warp | tee "$out/train7.log" | tail -n 8
+    train grasp7b "$1" --target=grasp7 --target_kwargs=success_low=0.0001,reward_v=0.0001 \
+      --epochs=${G7_EPOCHS:-1400} --decay_epochs=${G7_DECAY:-400} --beta=1.0 --flow_lr=0.0003
     ;;
   train3)
-    timeout "$1" python3 -m experiments.train --target=grasp3 --epochs=${G3_EPOCHS:-300} --chunk=50 \
-      --checkpoint_every=50 --keep_checkpoints=2 --alpha_start=1.0 --alpha_end=0.5 \
-      --decay_epochs=${G3_DECAY:-150} --beta=1.0 --pretrain_steps=1000 --workdir=gpu_runs/grasp3 \
-      --noprogress 2>&1 | grep -v -i warp | tee "$out/train3.log" | tail -n 8
+    train grasp3 "$1" --target=grasp3 --epochs=${G3_EPOCHS:-300} --decay_epochs=${G3_DECAY:-150} \
+      --beta=1.0
     ;;
   sim)
     timeout "$1" python3 benchmarks/grasp_sim.py --presets=${SIM_PRESETS:-default,it4_ls4,lean,tf32} \

@@ -33,6 +33,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 _T62 = dict(close_time=0.1, lift_time=0.1, hold_time=0.05)
+_IT4 = dict(iterations=4, ls_iterations=4)
+_LEAN = dict(use_stud_pairs=False, finger_condim_floor=1)
 
 #: The physics configurations compared (GraspConfig overrides); docs/grasp.md and
 #: benchmarks/grasp_sim.md record what each one measured.
@@ -44,17 +46,15 @@ PRESETS = {
     "v2_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, implicit_damping=True,
                        finger_kp=4000.0, **_T62),
     # the third default: 62 steps of 4 ms, 8 line-search steps (explicit damping, kp 2000)
-    "v3_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, close_time=0.1,
-                       lift_time=0.1, hold_time=0.05),
-    "dt4_it4": dict(timestep=0.004, iterations=4, ls_iterations=4, **_T62),
+    "v3_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, **_T62),
+    "dt4_it4": dict(timestep=0.004, **_IT4, **_T62),
     "dt4_it6": dict(timestep=0.004, iterations=6, ls_iterations=6, **_T62),
     # 40 steps of 5 ms (the default timeline) with other solver settings / contact sets
     "it8_ls8": dict(iterations=8, ls_iterations=8),
     "it6_ls4": dict(iterations=6, ls_iterations=4),
-    "it4_ls4": dict(iterations=4, ls_iterations=4),
-    "lean": dict(use_stud_pairs=False, finger_condim_floor=1),
-    # it4_ls4 and lean together
-    "fast": dict(iterations=4, ls_iterations=4, use_stud_pairs=False, finger_condim_floor=1),
+    "it4_ls4": _IT4,
+    "lean": _LEAN,
+    "fast": {**_IT4, **_LEAN},
     "elliptic": dict(cone="elliptic"),
     "tf32": dict(matmul_precision="default"),
     "cg": dict(solver="cg"),

@@ -101,6 +101,15 @@ _WEIGHTS = (Variant("method"), Variant("tempered_weights", config=dict(tempered_
 # the scaling kept (the smoothing of §4.3 acting as an annealing while σ > 1).
 _SCALING = (Variant("sigma_undone"), Variant("sigma_kept", config=dict(unscale=False)))
 
+_PLANAR7 = Experiment(
+    "planar, 7 links with the prior, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1, "
+    "smaller duplicate radius (0.02 in the normalised box)",
+    "planar", "success rate beside the MCMC reference's",
+    target_kwargs=dict(n_links=7, prior=True), config=_SPARSE,
+    hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0,
+               p_c=float(pc_from_radius(0.02))),
+    variants=_WEIGHTS, columns=_PLANAR_COLUMNS)
+
 EXPERIMENTS: dict[str, Experiment] = {
     "gmm": Experiment(
         "gmm, rq-spline flow, α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone, then β = 5",
@@ -118,22 +127,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         target_kwargs=dict(n_links=2), config=_SPARSE,
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0),
         variants=_WEIGHTS, columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
-    "planar7": Experiment(
-        "planar, 7 links with the prior, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1, "
-        "smaller duplicate radius (0.02 in the normalised box)",
-        "planar", "success rate beside the MCMC reference's",
-        target_kwargs=dict(n_links=7, prior=True), config=_SPARSE,
-        hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0,
-                   p_c=float(pc_from_radius(0.02))),
-        variants=_WEIGHTS, columns=_PLANAR_COLUMNS),
-    "planar7_noprior": Experiment(
-        "planar, 7 links without the prior (the informative 7-D case: the exact target's rate is "
-        "0.54 at α = 0.5; with the prior it is 4e-6, benchmarks/planar_mcmc.md), settings of planar7",
-        "planar", "success rate beside the MCMC reference's",
-        target_kwargs=dict(n_links=7, prior=False), config=_SPARSE,
-        hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0,
-                   p_c=float(pc_from_radius(0.02))),
-        variants=_WEIGHTS, columns=_PLANAR_COLUMNS),
+    "planar7": _PLANAR7,
+    "planar7_noprior": dataclasses.replace(
+        _PLANAR7,
+        description="planar, 7 links without the prior (the informative 7-D case: the exact target's rate "
+        "is 0.54 at α = 0.5; with the prior it is 4e-6, benchmarks/planar_mcmc.md), settings of planar7",
+        target_kwargs=dict(n_links=7, prior=False)),
     "gmm40": Experiment(
         "gmm40 on [-50, 50]², rq-spline flow (6 layers, 16 bins): Algorithm 1 (α 2.0 -> 1.0 over "
         "2,000 epochs, β = 1) vs plain reverse KL (α = 1, exact target gradient, same pre-training)",

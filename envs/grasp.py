@@ -52,7 +52,12 @@ __all__ = [
     "count_yaw_modes",
     "near_brick_actions",
     "make_grasp_target",
+    "GRASP_BACKENDS",
 ]
+
+#: Simulators of the grasp targets: MJX (one XLA program, the GPU path) or plain MuJoCo on
+#: the host threads behind ``jax.pure_callback`` (envs/grasp_host.py, the CPU path).
+GRASP_BACKENDS = ("mjx", "mujoco")
 
 
 def expand_grasp3(x3: jax.Array, config: GraspConfig = GraspConfig()) -> jax.Array:
@@ -235,7 +240,7 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: 
 
         rollout = make_host_rollout(config)
     else:
-        raise ValueError(f"unknown grasp backend {backend!r}; valid: mjx, mujoco")
+        raise ValueError(f"unknown grasp backend {backend!r}; valid: {', '.join(GRASP_BACKENDS)}")
     if name == "grasp7":
         dim, low, high = 7, GRASP7_LOW, GRASP7_HIGH
         to7 = lambda x: x  # noqa: E731

@@ -68,8 +68,11 @@ def load_run(workdir: str, simulator: str | None = None):
         if simulator:
             if cfg.target not in ("grasp3", "grasp7"):
                 raise configs.ConfigError(f"--simulator applies to grasp targets; {workdir} trained {cfg.target!r}")
-            if simulator not in ("mjx", "mujoco"):
-                raise configs.ConfigError(f"--simulator must be mjx or mujoco, got {simulator!r}")
+            from envs.grasp import GRASP_BACKENDS
+
+            if simulator not in GRASP_BACKENDS:
+                raise configs.ConfigError(
+                    f"--simulator must be {' or '.join(GRASP_BACKENDS)}, got {simulator!r}")
             kwargs = {**dict(cfg.target_kwargs), "backend": simulator}
             cfg = configs.from_dict({**cfg.to_dict(), "target_kwargs": kwargs})
         built = configs.build(cfg)

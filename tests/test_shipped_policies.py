@@ -57,11 +57,9 @@ def test_sample_script_reevaluates_a_shipped_policy_in_plain_mujoco(tmp_path):
     assert arrays["top_surrogate_retry_success"].mean() >= 0.8
 
 
+@pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
 def test_simulator_override_rejects_an_unknown_backend():
     from experiments import configs
-    from experiments.sample import load_run
 
-    name = SHIPPED[0] if SHIPPED else None
-    if name:
-        with pytest.raises(configs.ConfigError, match="--simulator must be mjx or mujoco, got 'bullet'"):
-            load_run(os.path.join(MODELS, name), "bullet")
+    with pytest.raises(configs.ConfigError, match="--simulator must be mjx or mujoco, got 'bullet'"):
+        load_run(os.path.join(MODELS, SHIPPED[0]), "bullet")
