@@ -255,8 +255,10 @@ def _table(exp: Experiment, rows: Sequence[dict]) -> str:
 
 
 def run_group(name: str, *, time_scale: float, batch: int, seeds: Optional[Sequence[int]], eval_every: int,
-              eval_samples: int, out_dir: str, pretrain_steps: Optional[int] = None, log=print) -> dict:
+              eval_samples: int, out_dir: str, pretrain_steps: Optional[int] = None,
+              variants: Optional[Sequence[str]] = None, log=print) -> dict:
     exp = EXPERIMENTS[name]
+    chosen = [v for v in exp.variants if variants is None or v.name in variants]
     epochs = max(1, int(round(exp.epochs * time_scale)))
     seeds = tuple(seeds) if seeds else tuple(exp.seeds)
     eval_every = max(1, min(eval_every, epochs))
@@ -265,7 +267,7 @@ def run_group(name: str, *, time_scale: float, batch: int, seeds: Optional[Seque
     t0 = time.perf_counter()
     programs = [run_program(exp, v, epochs=epochs, batch=batch, seeds=seeds, time_scale=time_scale,
                             eval_every=eval_every, eval_samples=eval_samples, pretrain_steps=pretrain_steps,
-                            log=log) for v in exp.variants]
+                            log=log) for v in chosen]
     rows = [r for p in programs for r in p["rows"]]
     result = dict(group=name, description=exp.description, goal=exp.goal, epochs=epochs, batch=batch,
                   time_scale=time_scale, seeds=list(seeds), eval_samples=eval_samples,
@@ -290,6 +292,8 @@ flags.DEFINE_integer("eval_samples", None, "policy samples per evaluation (defau
 flags.DEFINE_integer("pretrain_steps", None, "steps of pre-training to the uniform (default 2000, quick 500)")
 flags.DEFINE_boolean("quick", False, "CPU check: time_scale 0.1, batch 500, seeds 0,1, eval 2000 samples, "
                      "500 pre-training steps")
+flags.DEFINE_string("variants", None, "comma-separated variants to run (default: each group's all); a group "
+                    "with none of them is skipped")
 flags.DEFINE_string("out_dir", "benchmarks/results", "where <group>.json go")
 
 
@@ -318,9 +322,18 @@ def main(argv) -> int:
     eval_every = FLAGS.eval_every or (250 if quick else 1000)
     eval_samples = FLAGS.eval_samples or (2000 if quick else 10000)
     pretrain_steps = FLAGS.pretrain_steps if FLAGS.pretrain_steps is not None else (500 if quick else None)
+    variants = [v.strip() for v in FLAGS.variants.split(",") if v.strip()] if FLAGS.variants else None
+    if variants is not None:
+        known = {v.name for n in names for v in EXPERIMENTS[n].variants}
+        if not variants or set(variants) - known:
+            print(f"results_analytic.py: error: unknown variant(s) {sorted(set(variants) - known)}; the chosen "
+                  f"groups have {', '.join(sorted(known))}", file=sys.stderr)
+            return 2
+        names = [n for n in names if any(v.name in variants for v in EXPERIMENTS[n].variants)]
     for name in names:
         run_group(name, time_scale=time_scale, batch=batch, seeds=seeds, eval_every=eval_every,
-                  eval_samples=eval_samples, out_dir=FLAGS.out_dir, pretrain_steps=pretrain_steps)
+                  eval_samples=eval_samples, out_dir=FLAGS.out_dir, pretrain_steps=pretrain_steps,
+                  variants=variants)
     return 0
 
 

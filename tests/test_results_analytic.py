@@ -1,0 +1,80 @@
+"""benchmarks/results_analytic.py: its experiment table and one tiny group end to end.
+
+The GPU calls of issue 3 run this script at the thesis budget; these tests make sure the
+table builds (every target, flow, config, hyperparameter and grid axis of every group and
+variant) and that a group writes its JSON and table, without paying for the real budget.
+"""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import envs
+from benchmarks import results_analytic as ra
+from flowps_jax import sweep as sweep_lib
+from flowps_jax.flows import make_flow
+from flowps_jax.train import Hyper, TrainConfig, default_hyper
+
+
+@pytest.mark.parametrize("name", list(ra.EXPERIMENTS))
+def test_every_group_and_variant_builds(name):
+    exp = ra.EXPERIMENTS[name]
+    target = envs.make_target(exp.target, **exp.target_kwargs)
+    assert set(exp.axes) <= set(Hyper._fields)
+    assert exp.variants and len({v.name for v in exp.variants}) == len(exp.variants)
+    for v in exp.variants:
+        flow_kw = dict(exp.flow, **v.flow)
+        make_flow(flow_kw.pop("kind"), target.dim, box=(target.low, target.high), **flow_kw)
+        TrainConfig(**{**exp.config, **v.config})
+        base = default_hyper(**ra._scaled(dict(exp.hyper, **v.hyper), 0.1))
+        grid = sweep_lib.make_grid(base, exp.seeds, {k: list(vs) for k, vs in exp.axes.items()})
+        assert grid.size == len(exp.seeds) * int(np.prod([len(vs) for vs in exp.axes.values()] or [1]))
+
+
+def test_scaling_touches_only_epoch_counts():
+    assert ra._scaled(dict(decay_epochs=4000.0, beta=5.0, alpha_start=0.9), 0.25) == dict(
+        decay_epochs=1000.0, beta=5.0, alpha_start=0.9)
+
+
+def test_tiny_group_writes_rows_curves_and_table(tmp_path, monkeypatch):
+    tiny = dataclasses.replace(
+        ra.EXPERIMENTS["gmm"], flow=dict(kind="affine", num_layers=2, hidden=8),
+        config=dict(inner_iters=2, buffer_size=16, surrogate_hidden=(8,), unscale=True),
+        hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=10.0, beta=1.0),
+        axes=dict(beta=[0.5, 1.0]), epochs=20, seeds=(0, 1))
+    monkeypatch.setitem(ra.EXPERIMENTS, "gmm", tiny)
+    lines = []
+    result = ra.run_group("gmm", time_scale=1.0, batch=32, seeds=None, eval_every=10, eval_samples=64,
+                          out_dir=str(tmp_path), pretrain_steps=0, variants=["tempered_weights"],
+                          log=lines.append)
+    saved = json.loads((tmp_path / "gmm.json").read_text())
+    assert saved["rows"] == result["rows"]
+    assert [p["variant"] for p in saved["programs"]] == ["tempered_weights"]
+    assert saved["epochs"] == 20 and saved["batch"] == 32
+    rows = saved["rows"]
+    assert sorted((r["seed"], r["beta"]) for r in rows) == [(0, 0.5), (0, 1.0), (1, 0.5), (1, 1.0)]
+    for r in rows:
+        assert r["epoch"] == 20 and r["reward_evaluations"] == 20 * 32
+        assert 0.0 <= r["coverage"] <= 1.0 and 0.0 <= r["precision"] <= 1.0
+    assert [c["epoch"] for c in saved["programs"][0]["curves"]] == [10, 20]
+    table = [ln for ln in "\n".join(lines).splitlines() if ln.startswith("| tempered_weights")]
+    assert len(table) == 4
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--experiments=nope"], "unknown group"),
+    (["--experiments=gmm", "--variants=nope"], "unknown variant"),
+    (["--experiments=gmm", "--time_scale=0"], "time_scale > 0"),
+    (["--experiments=gmm", "--seeds=a"], "--seeds must be integers"),
+])
+def test_bad_flags_are_one_line_errors(args, message, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.results_analytic", *args,
+                           f"--out_dir={tmp_path}"], capture_output=True, text=True,
+                          env={**__import__("os").environ, "JAX_PLATFORMS": "cpu"})
+    assert proc.returncode == 2
+    assert message in proc.stderr.strip().splitlines()[-1]
+    assert list(tmp_path.iterdir()) == []
