@@ -97,6 +97,12 @@ _PLANAR_COLUMNS = ("success_rate", "target_success_rate")
 # option that tempers them, w ∝ q̃^(1/α)/p, so that the M-projection aims at the same
 # q̃^(1/α_end) as the I-projection and as the yardsticks (measured: higher precision).
 _WEIGHTS = (Variant("method"), Variant("tempered_weights", config=dict(tempered_weights=True)))
+# Tempered weights with a larger flow (8 layers, 16 bins) and a smaller duplicate radius
+# (0.02 in the normalised box: more buffer entries per mode); from the tuning groups below.
+_BIG = dict(num_layers=8, num_bins=16)
+_R02 = float(pc_from_radius(0.02))
+_R05 = float(pc_from_radius(0.05))
+_TUNED = Variant("tuned", flow=_BIG, config=dict(tempered_weights=True), hyper=dict(p_c=_R02))
 # The gmm sweeps as the thesis ran them (σ-scaling undone in the loss, §6.1) and with
 # the scaling kept (the smoothing of §4.3 acting as an annealing while σ > 1).
 _SCALING = (Variant("sigma_undone"), Variant("sigma_kept", config=dict(unscale=False)))
@@ -115,12 +121,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         "gmm, rq-spline flow, α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone, then β = 5",
         "gmm", "coverage 1.0, precision >= 0.95 (tempered target)",
         config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
-        variants=_WEIGHTS),
+        variants=_WEIGHTS + (_TUNED,)),
     "sparse_gmm": Experiment(
         "sparse_gmm, rq-spline flow, α 1.0 -> 0.5 over 1,000 epochs, then β = 1",
         "sparse_gmm", "coverage 1.0, precision >= 0.5",
         config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0),
-        variants=_WEIGHTS),
+        variants=_WEIGHTS + (_TUNED,)),
     "planar2": Experiment(
         "planar, 2 links, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1",
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
@@ -170,6 +176,61 @@ EXPERIMENTS: dict[str, Experiment] = {
                   Variant("fresh_equal_evaluations", config=dict(fresh_inner_samples=True), split_batch=True)),
         seeds=(0, 1), columns=("coverage", "precision", "emc", "mmd2", "surrogate_mse")),
 }
+
+# The groups; ``--experiments=all`` runs these.
+RESULT_GROUPS = tuple(EXPERIMENTS)
+
+# Tuning runs (``--experiments=tuning``): what stands between the gmm / sparse_gmm groups
+# and their goals, each one program per variant at the same settings otherwise.
+TUNING: dict[str, Experiment] = {
+    "collapse": Experiment(
+        "gmm, I-projection only (β = 0), α 0.9 -> 0.5 over 4,000 epochs: the exact reward gradient "
+        "(no surrogate) vs the surrogate with σ undone",
+        "gmm", "does the I-projection alone keep the six modes (thesis Figs 6.1, 6.3)?",
+        config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=0.0),
+        variants=(Variant("exact_gradient", config=dict(exact_reward_gradient=True)), Variant("surrogate")),
+        seeds=(0, 1)),
+    "collapse_lr": Experiment(
+        "the exact-gradient run of `collapse` at flow lr 1e-4 / 3e-4, with and without clipping the "
+        "flow gradient to global norm 1",
+        "gmm", "is the collapse an optimiser artefact?",
+        config=dict(_GMM, exact_reward_gradient=True),
+        hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=0.0),
+        axes=dict(flow_lr=[1e-4, 3e-4]),
+        variants=(Variant("noclip"), Variant("clip1", config=dict(flow_grad_clip=1.0))), seeds=(0, 1)),
+    "gmm_buffer": Experiment(
+        "the gmm group with tempered weights: β 5 / 20 x duplicate radius 0.05 / 0.02, σ undone / kept",
+        "gmm", "precision", config=dict(_GMM, tempered_weights=True),
+        hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
+        axes=dict(beta=[5.0, 20.0], p_c=[_R05, _R02]),
+        variants=(Variant("sigma_undone"), Variant("sigma_kept", config=dict(unscale=False))), seeds=(0, 1)),
+    "gmm_capacity": Experiment(
+        "the gmm group with tempered weights: rq-spline 8 layers / 16 bins and 4 layers / 32 bins "
+        "(the group's flow: 4 layers / 8 bins)",
+        "gmm", "precision", config=dict(_GMM, tempered_weights=True),
+        hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
+        variants=(Variant("L8_K16", flow=dict(num_layers=8, num_bins=16)), Variant("L4_K32", flow=dict(num_bins=32))),
+        seeds=(0, 1)),
+    "gmm_big": Experiment(
+        "the gmm group with tempered weights, rq-spline 8 layers / 16 bins, duplicate radius 0.02: β 5 / 20",
+        "gmm", "precision", flow=dict(_SPLINE, **_BIG), config=dict(_GMM, tempered_weights=True),
+        hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
+        zipped=[dict(beta=5.0, p_c=_R02), dict(beta=20.0, p_c=_R02)], seeds=(0, 1)),
+    "sparse_scaling": Experiment(
+        "the sparse_gmm group with tempered weights: σ undone vs kept, β 1 / 5",
+        "sparse_gmm", "precision", config=dict(_SPARSE, tempered_weights=True),
+        hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0),
+        axes=dict(beta=[1.0, 5.0]),
+        variants=(Variant("sigma_undone", config=dict(unscale=True)), Variant("sigma_kept")), seeds=(0, 1)),
+    "sparse_big": Experiment(
+        "the sparse_gmm group with tempered weights, rq-spline 8 layers / 16 bins, duplicate radius 0.02: "
+        "β 1 / 5, buffer 256 / 1,024",
+        "sparse_gmm", "precision", flow=dict(_SPLINE, **_BIG), config=dict(_SPARSE, tempered_weights=True),
+        hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0, p_c=_R02),
+        axes=dict(beta=[1.0, 5.0]),
+        variants=(Variant("buffer256"), Variant("buffer1024", config=dict(buffer_size=1024))), seeds=(0, 1)),
+}
+EXPERIMENTS.update(TUNING)
 
 _EPOCH_FIELDS = ("decay_epochs",)
 
@@ -283,7 +344,8 @@ def run_group(name: str, *, time_scale: float, batch: int, seeds: Optional[Seque
     return result
 
 
-flags.DEFINE_string("experiments", "gmm", f"comma-separated groups or 'all': {', '.join(EXPERIMENTS)}")
+flags.DEFINE_string("experiments", "gmm", f"comma-separated groups, 'all' (the issue's: {', '.join(RESULT_GROUPS)}) "
+                    f"or 'tuning' ({', '.join(TUNING)})")
 flags.DEFINE_float("time_scale", None, "multiplies every epoch count (epochs, decay lengths); default 1 (quick 0.1)")
 flags.DEFINE_integer("batch", None, "samples per epoch N (default 2000, quick 500)")
 flags.DEFINE_string("seeds", None, "comma-separated seeds (default: the group's; quick 0,1)")
@@ -301,10 +363,11 @@ def main(argv) -> int:
     if len(argv) > 1:
         print(f"results_analytic.py: error: unexpected arguments {argv[1:]}", file=sys.stderr)
         return 2
-    names = list(EXPERIMENTS) if FLAGS.experiments == "all" else [s.strip() for s in FLAGS.experiments.split(",") if s.strip()]
+    named = {"all": RESULT_GROUPS, "tuning": tuple(TUNING)}
+    names = [n for s in FLAGS.experiments.split(",") if s.strip() for n in named.get(s.strip(), (s.strip(),))]
     unknown = [n for n in names if n not in EXPERIMENTS]
     if unknown or not names:
-        print(f"results_analytic.py: error: unknown group(s) {unknown}; choose from {', '.join(EXPERIMENTS)} or all",
+        print(f"results_analytic.py: error: unknown group(s) {unknown}; choose from {', '.join(EXPERIMENTS)}, all or tuning",
               file=sys.stderr)
         return 2
     quick = FLAGS.quick

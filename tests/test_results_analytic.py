@@ -31,8 +31,10 @@ def test_every_group_and_variant_builds(name):
         make_flow(flow_kw.pop("kind"), target.dim, box=(target.low, target.high), **flow_kw)
         TrainConfig(**{**exp.config, **v.config})
         base = default_hyper(**ra._scaled(dict(exp.hyper, **v.hyper), 0.1))
-        grid = sweep_lib.make_grid(base, exp.seeds, {k: list(vs) for k, vs in exp.axes.items()})
-        assert grid.size == len(exp.seeds) * int(np.prod([len(vs) for vs in exp.axes.values()] or [1]))
+        grid = sweep_lib.make_grid(base, exp.seeds, {k: list(vs) for k, vs in exp.axes.items()},
+                                   zipped=exp.zipped)
+        assert grid.size == len(exp.seeds) * int(np.prod([len(vs) for vs in exp.axes.values()] or [1])) * len(
+            exp.zipped or [None])
 
 
 def test_scaling_touches_only_epoch_counts():
@@ -67,6 +69,7 @@ def test_tiny_group_writes_rows_curves_and_table(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("args, message", [
     (["--experiments=nope"], "unknown group"),
+    (["--experiments=tuning,nope"], "unknown group"),
     (["--experiments=gmm", "--variants=nope"], "unknown variant"),
     (["--experiments=gmm", "--time_scale=0"], "time_scale > 0"),
     (["--experiments=gmm", "--seeds=a"], "--seeds must be integers"),
