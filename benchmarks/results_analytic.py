@@ -3,12 +3,15 @@
     python -m benchmarks.results_analytic --experiments=gmm,sparse_gmm    # thesis budget (GPU)
     python -m benchmarks.results_analytic --experiments=all --quick       # CPU check: 1/10 budget
     python -m benchmarks.results_analytic --experiments=beta --time_scale=0.3 --batch=1000
+    python -m benchmarks.results_analytic --experiments=gmm --variants=tuned --seeds=0 --time_scale=0.5
 
 Every experiment group is ONE vmapped program over its grid (seeds × swept traced
 hyperparameters, ``flowps_jax.sweep``); where a group compares statically different
 programs (variants) they run one after the other in the same invocation: ``method``
 (METHOD.md's importance weights) vs ``tempered_weights`` (``TrainConfig.tempered_weights``)
-in the result groups, Algorithm 1 vs a plain reverse-KL flow trained with the exact
+in the result groups (plus ``tuned`` in gmm, sparse_gmm and planar2: tempered weights, an
+rq-spline of 8 layers and 16 bins, duplicate radius 0.02, and for gmm β = 20, settings found
+by the tuning groups), Algorithm 1 vs a plain reverse-KL flow trained with the exact
 gradient of the target in ``gmm40``, reused vs fresh inner samples in ``fresh_inner``.
 Groups (``EXPERIMENTS``):
 
@@ -22,6 +25,10 @@ Groups (``EXPERIMENTS``):
   inner_iters   gmm, I-projection only, I = 3 / 6 / 12 / 24 (Figs 6.2, 6.4; traced I)
   beta          sparse_gmm, β = 0.5 / 1 / 10 / 20 (Fig. 6.8)
   fresh_inner   gmm, a fresh batch per inner step (thesis) vs one batch reused
+
+Tuning groups (``--experiments=tuning``; ``TUNING``): ``collapse`` and ``collapse_lr`` (the
+I-projection alone with the exact reward gradient), ``gmm_buffer``, ``gmm_capacity``,
+``gmm_big``, ``sparse_scaling``, ``sparse_big``; ``--variants`` picks programs by name.
 
 Budget: the thesis's 10,000 epochs × 2,000 samples unless ``--time_scale`` (scales
 every epoch count: epochs and decay lengths) or ``--batch`` say otherwise; ``--quick``
@@ -121,7 +128,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         "gmm, rq-spline flow, α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone, then β = 5",
         "gmm", "coverage 1.0, precision >= 0.95 (tempered target)",
         config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
-        variants=_WEIGHTS + (_TUNED,)),
+        variants=_WEIGHTS + (dataclasses.replace(_TUNED, hyper=dict(_TUNED.hyper, beta=20.0)),)),
     "sparse_gmm": Experiment(
         "sparse_gmm, rq-spline flow, α 1.0 -> 0.5 over 1,000 epochs, then β = 1",
         "sparse_gmm", "coverage 1.0, precision >= 0.5",
@@ -132,7 +139,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
         target_kwargs=dict(n_links=2), config=_SPARSE,
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0),
-        variants=_WEIGHTS, columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
+        variants=_WEIGHTS + (_TUNED,), columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
     "planar7": _PLANAR7,
     "planar7_noprior": dataclasses.replace(
         _PLANAR7,
