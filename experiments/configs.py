@@ -82,6 +82,8 @@ class RunConfig:
     buffer_size: int = _f(256, "replay buffer size M")
     surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
     unscale: bool = _f(False, "use sigma * f in the loss (non-sparse targets, thesis 6.1)")
+    tempered_weights: bool = _f(False, "importance weights q~^(1/alpha)/p instead of METHOD's q~/p (the "
+                                "M-projection then aims at the I-projection's tempered target)")
     pretrain_steps: int = _f(500, "maximum-likelihood steps fitting the flow to the uniform on the box (0: none)")
     # traced hyperparameters (Hyper)
     alpha_start: float = _f(0.9, "entropy weight at epoch 0")
@@ -290,7 +292,7 @@ def train_config(cfg: RunConfig, **overrides):
 
     kw = dict(batch_size=cfg.batch, inner_iters=cfg.inner_iters, fresh_inner_samples=cfg.fresh_inner_samples,
               buffer_size=cfg.buffer_size, surrogate_hidden=tuple(cfg.surrogate_hidden), unscale=cfg.unscale,
-              pretrain_steps=cfg.pretrain_steps)
+              pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights)
     kw.update(overrides)
     return TrainConfig(**kw)
 

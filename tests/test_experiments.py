@@ -245,9 +245,10 @@ def test_config_validation_and_flags():
     fv = flags.FlagValues()
     configs.define_flags(fv)
     fv(["prog", "--target=planar", "--target_kwargs=n_links=7,prior=True", "--surrogate_hidden=32,16",
-        "--box_low=-1,-1,-1,-1,-1,-1,-1", "--box_high=1,1,1,1,1,1,1", "--beta=10"])
+        "--box_low=-1,-1,-1,-1,-1,-1,-1", "--box_high=1,1,1,1,1,1,1", "--beta=10", "--tempered_weights"])
     cfg = configs.from_flags(fv)
     assert cfg.target_kwargs == (("n_links", 7), ("prior", True))
+    assert configs.train_config(cfg).tempered_weights and not configs.train_config(configs.RunConfig()).tempered_weights
     assert cfg.surrogate_hidden == (32, 16) and cfg.box_low == (-1.0,) * 7 and cfg.beta == 10.0
     assert configs.from_dict(cfg.to_dict()) == cfg
     bad = [dict(target="x"), dict(flow="x"), dict(epochs=0), dict(hidden=-1), dict(p_c=0.5), dict(beta=-1.0),
