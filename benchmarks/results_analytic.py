@@ -3,7 +3,7 @@
     python -m benchmarks.results_analytic --experiments=gmm,sparse_gmm    # thesis budget (GPU)
     python -m benchmarks.results_analytic --experiments=all --quick       # CPU check: 1/10 budget
     python -m benchmarks.results_analytic --experiments=beta --time_scale=0.3 --batch=1000
-    python -m benchmarks.results_analytic --experiments=gmm --variants=tuned --seeds=0 --time_scale=0.5
+    python -m benchmarks.results_analytic --experiments=gmm,sparse_gmm --variants=tuned   # -> gmm-tuned.json, ...
 
 Every experiment group is ONE vmapped program over its grid (seeds × swept traced
 hyperparameters, ``flowps_jax.sweep``); where a group compares statically different
@@ -34,7 +34,8 @@ Budget: the thesis's 10,000 epochs × 2,000 samples unless ``--time_scale`` (sca
 every epoch count: epochs and decay lengths) or ``--batch`` say otherwise; ``--quick``
 is time_scale 0.1, batch 500, seeds 0,1, small evaluation. The yardsticks
 (``trainer.evaluate``: METHOD.md §6, against q̃^(1/α_end)) are taken every
-``--eval_every`` epochs and at the end. Writes ``<out_dir>/<group>.json`` (rows per
+``--eval_every`` epochs and at the end. Writes ``<out_dir>/<group>.json`` (with
+``--variants``: ``<group>-<variant>[+<variant>...].json``; rows per
 configuration, curves, wall times, device, budget) and prints a markdown table per
 group; the numbers go into benchmarks/results_analytic.md.
 """
@@ -343,7 +344,10 @@ def run_group(name: str, *, time_scale: float, batch: int, seeds: Optional[Seque
                   num_devices=jax.device_count(), backend=jax.default_backend(), host=platform.node(),
                   jax=jax.__version__, programs=programs, rows=rows)
     os.makedirs(out_dir, exist_ok=True)
-    with open(os.path.join(out_dir, f"{name}.json"), "w") as fh:
+    # a run of chosen variants gets its own file, so it never replaces the whole group's
+    stem = name if variants is None else f"{name}-{'+'.join(v.name for v in chosen)}"
+    result["file"] = f"{stem}.json"
+    with open(os.path.join(out_dir, result["file"]), "w") as fh:
         json.dump(result, fh, indent=1, sort_keys=True)
     log(_table(exp, rows))
     log(f"   wall {result['wall_s']} s on {result['num_devices']} x {result['device']} "

@@ -53,7 +53,8 @@ def test_tiny_group_writes_rows_curves_and_table(tmp_path, monkeypatch):
     result = ra.run_group("gmm", time_scale=1.0, batch=32, seeds=None, eval_every=10, eval_samples=64,
                           out_dir=str(tmp_path), pretrain_steps=0, variants=["tempered_weights"],
                           log=lines.append)
-    saved = json.loads((tmp_path / "gmm.json").read_text())
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["gmm-tempered_weights.json"]
+    saved = json.loads((tmp_path / "gmm-tempered_weights.json").read_text())
     assert saved["rows"] == result["rows"]
     assert [p["variant"] for p in saved["programs"]] == ["tempered_weights"]
     assert saved["epochs"] == 20 and saved["batch"] == 32
