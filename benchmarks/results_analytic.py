@@ -140,7 +140,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
         target_kwargs=dict(n_links=2), config=_SPARSE,
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0),
-        variants=_WEIGHTS + (_TUNED,), columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
+        variants=_WEIGHTS + (_TUNED, Variant("tempered_big", flow=_BIG, config=dict(tempered_weights=True))),
+        columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
     "planar7": _PLANAR7,
     "planar7_noprior": dataclasses.replace(
         _PLANAR7,

@@ -114,6 +114,14 @@ def test_round_trip_and_log_det_matches_jacobian(kind):
 @hypothesis.given(x=hnp.arrays(np.float32, (16, 7), elements=st.floats(
     -12.0, 12.0, width=32)))
 def test_property_round_trip_and_log_det(kind, x):
+  if kind == "linear_spline":
+    # The piecewise-linear map has a kink at each knot, and its knots sit at fixed
+    # positions -b + 2bj/K (equal bin widths, for any parameters). An input on a knot
+    # (0.8 here: b = 4, K = 5) has two one-sided slopes, and float rounding decides which
+    # one the forward and the inverse pass take, so log-det(inverse) = -log-det(forward)
+    # holds only off the knots. (hypothesis found x = 0.8 in every coordinate.)
+    knots = -BOUND + 2 * BOUND * np.arange(SMALL["num_bins"] + 1) / SMALL["num_bins"]
+    hypothesis.assume(np.min(np.abs(x.astype(np.float64)[..., None] - knots)) > 1e-4)
   params = _flow_and_params(kind, 7)[1]
   _assert_points(_point_checks(kind, 7)(params, x), x, 2e-4)
 

@@ -11,6 +11,9 @@ The pdf on [0, 1] is q(t) = Q_k / w in bin k = floor(K t), and the map is its CD
     C(t) = sum_{j<k} Q_j + alpha * Q_k,   alpha = K t - k,
     y = 2b * C(t) - b,     log|dy/dx| = log(K Q_k).
 
+At a knot the map has two one-sided slopes; which one a pass returns there is decided by
+float rounding, so log|dx/dy| of the inverse equals -log|dy/dx| of the forward only off the
+knots (a set of measure zero; the knots sit at fixed x-positions -b + 2bj/K).
 For |x| >= b the map is the identity with log-det 0; C(0) = 0 and C(1) = 1, so the map
 is continuous at +-b (its derivative jumps there, the density stays finite). All-zero
 logits give the identity. ``bound`` broadcasts against x (per-dimension bounds).
