@@ -3,9 +3,9 @@
 #   bash benchmarks/gpu_analytic.sh results SECONDS [GROUPS]  # the "results to reach" at the thesis budget
 #   bash benchmarks/gpu_analytic.sh sweeps SECONDS [GROUPS]   # the thesis's sweeps and gmm40
 #   bash benchmarks/gpu_analytic.sh tf32 SECONDS              # sweep.py, default vs highest matmul precision
-# RA_FLAGS=--variants=NAME[,NAME] runs only those programs of each group (files <group>-<variants>.json).
-# RA_FLAGS adds flags to results_analytic (e.g. RA_FLAGS=--time_scale=0.5). Each group writes
-# $OUT/ra/<group>.json as soon as it ends, so a run cut by the time limit keeps the finished groups.
+# RA_FLAGS adds flags to results_analytic (e.g. RA_FLAGS=--variants=tuned, RA_FLAGS=--time_scale=0.5).
+# Each group writes $OUT/ra/<group>.json (with --variants: <group>-<variants>.json) as soon as it
+# ends, so a run cut by the time limit keeps the finished groups.
 set -u
 out=${OUT:-gpu_out}; mkdir -p "$out/ra"
 export PYTHONUNBUFFERED=1

@@ -256,10 +256,9 @@ def _chunks(total: int, every: int):
         yield size, done
 
 
-def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, seeds: Sequence[int],
-                time_scale: float, eval_every: int, eval_samples: int, pretrain_steps: Optional[int] = None,
-                log=print) -> dict:
-    """Trains one vmapped grid and returns its rows, curves and timings."""
+def build_program(exp: Experiment, variant: Variant, *, batch: int, seeds: Sequence[int], time_scale: float,
+                  pretrain_steps: Optional[int] = None):
+    """The pieces of one program: target, flow, TrainConfig, base Hyper and the grid (seeds x swept)."""
     target = envs.make_target(exp.target, **exp.target_kwargs)
     flow_kw = dict(exp.flow, **variant.flow)
     kind = flow_kw.pop("kind")
@@ -271,11 +270,20 @@ def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, s
     if variant.split_batch:
         settings.update(batch_size=max(1, batch // settings["inner_iters"]), loss_batch_size=batch)
     config = TrainConfig(**settings)
-    trainer = make_trainer(flow, target, config)
     base = default_hyper(**_scaled(dict(exp.hyper, **variant.hyper), time_scale))
     axes = {k: [(_scaled({k: v}, time_scale)[k]) for v in vs] for k, vs in exp.axes.items()}
     zipped = [_scaled(z, time_scale) for z in exp.zipped] if exp.zipped else None
     grid = sweep_lib.make_grid(base, seeds, axes, zipped=zipped)
+    return target, flow, config, base, grid
+
+
+def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, seeds: Sequence[int],
+                time_scale: float, eval_every: int, eval_samples: int, pretrain_steps: Optional[int] = None,
+                log=print) -> dict:
+    """Trains one vmapped grid and returns its rows, curves and timings."""
+    target, flow, config, base, grid = build_program(exp, variant, batch=batch, seeds=seeds, time_scale=time_scale,
+                                                     pretrain_steps=pretrain_steps)
+    trainer = make_trainer(flow, target, config)
     runner = sweep_lib.make_grid_runner(trainer)
     keys, hypers, n = runner.prepare(grid.keys(), grid.hypers)
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 12345))(keys)
@@ -310,7 +318,7 @@ def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, s
         rows.append(row)
     return dict(variant=variant.name, rows=rows, curves=curves, init_s=round(t_init, 2),
                 train_s=round(t_train, 2), first_chunk_s=round(t_first or 0.0, 2),
-                num_configs=grid.size, flow=dict(kind=kind, **flow_kw),
+                num_configs=grid.size, flow=dict(exp.flow, **variant.flow),
                 config=dataclasses.asdict(config), hyper_base={k: float(v) for k, v in base._asdict().items()})
 
 

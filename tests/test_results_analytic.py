@@ -7,32 +7,25 @@ variant) and that a group writes its JSON and table, without paying for the real
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-import envs
 from benchmarks import results_analytic as ra
-from flowps_jax import sweep as sweep_lib
-from flowps_jax.flows import make_flow
-from flowps_jax.train import Hyper, TrainConfig, default_hyper
+from flowps_jax.train import Hyper
 
 
 @pytest.mark.parametrize("name", list(ra.EXPERIMENTS))
 def test_every_group_and_variant_builds(name):
     exp = ra.EXPERIMENTS[name]
-    target = envs.make_target(exp.target, **exp.target_kwargs)
     assert set(exp.axes) <= set(Hyper._fields)
     assert exp.variants and len({v.name for v in exp.variants}) == len(exp.variants)
     for v in exp.variants:
-        flow_kw = dict(exp.flow, **v.flow)
-        make_flow(flow_kw.pop("kind"), target.dim, box=(target.low, target.high), **flow_kw)
-        TrainConfig(**{**exp.config, **v.config})
-        base = default_hyper(**ra._scaled(dict(exp.hyper, **v.hyper), 0.1))
-        grid = sweep_lib.make_grid(base, exp.seeds, {k: list(vs) for k, vs in exp.axes.items()},
-                                   zipped=exp.zipped)
+        _, _, config, _, grid = ra.build_program(exp, v, batch=64, seeds=exp.seeds, time_scale=0.1)
+        assert config.batch_size == (64 // config.inner_iters if v.split_batch else 64)
         assert grid.size == len(exp.seeds) * int(np.prod([len(vs) for vs in exp.axes.values()] or [1])) * len(
             exp.zipped or [None])
 
@@ -78,7 +71,7 @@ def test_tiny_group_writes_rows_curves_and_table(tmp_path, monkeypatch):
 def test_bad_flags_are_one_line_errors(args, message, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "benchmarks.results_analytic", *args,
                            f"--out_dir={tmp_path}"], capture_output=True, text=True,
-                          env={**__import__("os").environ, "JAX_PLATFORMS": "cpu"})
+                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert proc.returncode == 2
     assert message in proc.stderr.strip().splitlines()[-1]
     assert list(tmp_path.iterdir()) == []
