@@ -111,6 +111,18 @@ _BIG = dict(num_layers=8, num_bins=16)
 _R02 = float(pc_from_radius(0.02))
 _R05 = float(pc_from_radius(0.05))
 _TUNED = Variant("tuned", flow=_BIG, config=dict(tempered_weights=True), hyper=dict(p_c=_R02))
+# The flow's learning rate decayed exponentially to 1/20 over the last half of the run
+# (TrainConfig.flow_lr_decay; epoch counts scale with --time_scale): the tuned runs'
+# precision plateaued from epoch 7,000 on with the entropy 0.3-0.7 nats above the target's.
+_LR_DECAY = dict(flow_lr_decay=(5000.0, 5000.0, 0.05))
+_XL = dict(num_layers=12, num_bins=16, hidden=128)
+
+
+def _with(variant: Variant, name: str, *, flow=None, config=None, hyper=None) -> Variant:
+    """``variant`` under a new name with its flow / config / hyper overrides extended."""
+    return Variant(name, flow=dict(variant.flow, **(flow or {})), config=dict(variant.config, **(config or {})),
+                   hyper=dict(variant.hyper, **(hyper or {})), split_batch=variant.split_batch)
+
 # The gmm sweeps as the thesis ran them (σ-scaling undone in the loss, §6.1) and with
 # the scaling kept (the smoothing of §4.3 acting as an annealing while σ > 1).
 _SCALING = (Variant("sigma_undone"), Variant("sigma_kept", config=dict(unscale=False)))
@@ -129,18 +141,21 @@ EXPERIMENTS: dict[str, Experiment] = {
         "gmm, rq-spline flow, α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone, then β = 5",
         "gmm", "coverage 1.0, precision >= 0.95 (tempered target)",
         config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
-        variants=_WEIGHTS + (dataclasses.replace(_TUNED, hyper=dict(_TUNED.hyper, beta=20.0)),)),
+        variants=_WEIGHTS + (_with(_TUNED, "tuned", hyper=dict(beta=20.0)),
+                             _with(_TUNED, "tuned_lrdecay", config=_LR_DECAY, hyper=dict(beta=20.0)),
+                             _with(_TUNED, "xl_lrdecay", flow=_XL, config=_LR_DECAY, hyper=dict(beta=20.0)))),
     "sparse_gmm": Experiment(
         "sparse_gmm, rq-spline flow, α 1.0 -> 0.5 over 1,000 epochs, then β = 1",
         "sparse_gmm", "coverage 1.0, precision >= 0.5",
         config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0),
-        variants=_WEIGHTS + (_TUNED,)),
+        variants=_WEIGHTS + (_TUNED, _with(_TUNED, "tuned_lrdecay", config=_LR_DECAY))),
     "planar2": Experiment(
         "planar, 2 links, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1",
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
         target_kwargs=dict(n_links=2), config=_SPARSE,
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0),
-        variants=_WEIGHTS + (_TUNED, Variant("tempered_big", flow=_BIG, config=dict(tempered_weights=True))),
+        variants=_WEIGHTS + (_TUNED, Variant("tempered_big", flow=_BIG, config=dict(tempered_weights=True)),
+                             Variant("tempered_big_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY))),
         columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
     "planar7": _PLANAR7,
     "planar7_noprior": dataclasses.replace(
@@ -267,6 +282,9 @@ def build_program(exp: Experiment, variant: Variant, *, batch: int, seeds: Seque
     if pretrain_steps is not None:
         overrides["pretrain_steps"] = pretrain_steps
     settings = {**exp.config, **overrides, **variant.config}
+    if settings.get("flow_lr_decay") is not None:
+        start, length, factor = settings["flow_lr_decay"]
+        settings["flow_lr_decay"] = (float(round(start * time_scale)), max(1.0, float(round(length * time_scale))), factor)
     if variant.split_batch:
         settings.update(batch_size=max(1, batch // settings["inner_iters"]), loss_batch_size=batch)
     config = TrainConfig(**settings)

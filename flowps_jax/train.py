@@ -157,6 +157,11 @@ class TrainConfig:
     tempered_weights: importance weights w ∝ q̃^(1/α(t)) / p instead of METHOD.md's
       q̃ / p, so that the M-projection aims at the same tempered target as the
       I-projection (off by default: METHOD §3 step 5 is the thesis's choice).
+    flow_lr_decay: None (constant flow learning rate, the thesis's) or
+      (start, length, factor): the flow's learning rate is
+      flow_lr · factor^clip((t − start) / length, 0, 1), an exponential decay to
+      flow_lr · factor between epochs start and start + length (project option; a
+      smaller final step lowers the stochastic spread of θ around the fit).
     """
 
     batch_size: int = 2000
@@ -179,6 +184,7 @@ class TrainConfig:
     flow_grad_clip: Optional[float] = None
     exact_reward_gradient: bool = False
     tempered_weights: bool = False
+    flow_lr_decay: Optional[tuple] = None
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -211,6 +217,14 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.nonfinite_floor must be finite or None, got {self.nonfinite_floor!r}")
         if self.flow_grad_clip is not None and not self.flow_grad_clip > 0:
             raise ValueError(f"TrainConfig.flow_grad_clip must be > 0 or None, got {self.flow_grad_clip!r}")
+        if self.flow_lr_decay is not None:
+            decay = tuple(self.flow_lr_decay)
+            ok = len(decay) == 3 and all(isinstance(v, (int, float, np.integer, np.floating))
+                                         and not isinstance(v, bool) and np.isfinite(v) for v in decay)
+            if not (ok and decay[0] >= 0 and decay[1] > 0 and 0 < decay[2] <= 1):
+                raise ValueError("TrainConfig.flow_lr_decay must be (start >= 0, length > 0, factor in (0, 1]) "
+                                 f"or None, got {self.flow_lr_decay!r}")
+            object.__setattr__(self, "flow_lr_decay", tuple(float(v) for v in decay))
 
 
 @flax.struct.dataclass
@@ -307,6 +321,14 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
     flow_opt = optax.scale_by_adam()
     if config.flow_grad_clip is not None:
         flow_opt = optax.chain(optax.clip_by_global_norm(config.flow_grad_clip), flow_opt)
+
+    def flow_lr_factor(epoch_index):
+        """factor^clip((t − start) / length, 0, 1) of ``config.flow_lr_decay`` (1 without it)."""
+        if config.flow_lr_decay is None:
+            return jnp.float32(1.0)
+        start, length, factor = config.flow_lr_decay
+        frac = jnp.clip((jnp.asarray(epoch_index, jnp.float32) - start) / length, 0.0, 1.0)
+        return jnp.float32(factor) ** frac
 
     def evaluate_batch(x):
         """Rewards of a batch of policy samples: (x_safe, r_clean, ok, n_bad)."""
@@ -414,7 +436,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         grad_norm = _global_norm(grads)
         finite = jnp.isfinite(grad_norm) & jnp.isfinite(parts.loss)
         updates, opt_state = flow_opt.update(grads, state.flow_opt_state, state.flow_params)
-        lr = hyper.flow_lr
+        lr = hyper.flow_lr * flow_lr_factor(state.epoch)
         params = jax.tree.map(lambda p, u: p - lr * u, state.flow_params, updates)
         skip = ~finite if config.skip_nonfinite_updates else jnp.array(False)
         params, opt_state = jax.tree.map(
@@ -439,6 +461,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             m_projection=parts.m_projection,
             entropy=parts.entropy,
             grad_norm=grad_norm,
+            flow_lr=lr,
             nonfinite_count=fit["n_bad"],
             update_skipped=skip.astype(jnp.int32),
         )

@@ -101,6 +101,10 @@ def test_config_and_hyper_validation():
         default_hyper(flow_lr=[1e-3, -1.0])
     with pytest.raises(ValueError, match="unknown"):
         default_hyper(gamma=1.0)
+    for bad in ((10.0, 0.0, 0.1), (10.0, 5.0, 0.0), (10.0, 5.0, 1.5), (-1.0, 5.0, 0.1), (10.0, 5.0), (1, 2, float("nan"))):
+        with pytest.raises(ValueError, match="flow_lr_decay"):
+            TrainConfig(flow_lr_decay=bad)
+    assert TrainConfig(flow_lr_decay=[10, 5, 0.5]).flow_lr_decay == (10.0, 5.0, 0.5)
     h = default_hyper(beta=[0.5, 1.0, 10.0])
     assert all(np.shape(v) == (3,) for v in h)
     target = envs.make_target("gmm")
@@ -171,6 +175,26 @@ def test_one_epoch_under_jit_with_nonfinite_rewards():
     # the parameters moved
     moved = [float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(state2.flow_params), jax.tree.leaves(state.flow_params))]
     assert max(moved) > 0
+
+
+def test_flow_lr_decay_follows_its_closed_form(gmm_run):
+    """lr(t) = flow_lr · factor^clip((t − start)/length, 0, 1); factor 1 is the constant-rate run."""
+    target, _, run, init = gmm_run
+    hyper = default_hyper(**_HYPER)
+    key = jax.random.key(3)
+    state = init(key, hyper)
+    start, length, factor = 2.0, 4.0, 0.1
+    decayed = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, flow_lr_decay=(start, length, factor)))
+    _, m = jax.jit(decayed.run_chunk, static_argnums=1)(state, 8)
+    t = np.arange(8.0)
+    expected = 1e-2 * factor ** np.clip((t - start) / length, 0.0, 1.0)
+    np.testing.assert_allclose(np.asarray(m["flow_lr"]), expected, rtol=1e-6)
+    flat = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, flow_lr_decay=(start, length, 1.0)))
+    s_flat, _ = jax.jit(flat.run_chunk, static_argnums=1)(state, 3)
+    s_ref, m_ref = run(state, 3)
+    np.testing.assert_allclose(np.asarray(m_ref["flow_lr"]), 1e-2, rtol=1e-7)
+    for a, b in zip(jax.tree.leaves(s_flat.flow_params), jax.tree.leaves(s_ref.flow_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_short_gmm_run_coverage_rises(gmm_run):
