@@ -28,14 +28,14 @@ Groups (``EXPERIMENTS``):
 
 Tuning groups (``--experiments=tuning``; ``TUNING``): ``collapse`` and ``collapse_lr`` (the
 I-projection alone with the exact reward gradient), ``gmm_buffer``, ``gmm_capacity``,
-``gmm_big``, ``sparse_scaling``, ``sparse_big``; ``--variants`` picks programs by name.
+``gmm_big``, ``gmm_surrogate``, ``sparse_scaling``, ``sparse_big``; ``--variants`` picks programs by name.
 
 Budget: the thesis's 10,000 epochs × 2,000 samples unless ``--time_scale`` (scales
 every epoch count: epochs and decay lengths) or ``--batch`` say otherwise; ``--quick``
 is time_scale 0.1, batch 500, seeds 0,1, small evaluation. The yardsticks
 (``trainer.evaluate``: METHOD.md §6, against q̃^(1/α_end)) are taken every
 ``--eval_every`` epochs and at the end. Writes ``<out_dir>/<group>.json`` (with
-``--variants``: ``<group>-<variant>[+<variant>...].json``; rows per
+``--variants``: ``<group>-<variant>[-<variant>...].json``; rows per
 configuration, curves, wall times, device, budget) and prints a markdown table per
 group; the numbers go into benchmarks/results_analytic.md.
 """
@@ -253,6 +253,13 @@ TUNING: dict[str, Experiment] = {
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0, p_c=_R02),
         axes=dict(beta=[1.0, 5.0]),
         variants=(Variant("buffer256"), Variant("buffer1024", config=dict(buffer_size=1024))), seeds=(0, 1)),
+    "gmm_surrogate": Experiment(
+        "the gmm group's tuned_lrdecay (tempered weights, rq-spline 8 layers / 16 bins, β = 20, flow lr "
+        "decay): surrogate MLP 64x64 / 128x128 x duplicate radius 0.02 / 0.01",
+        "gmm", "precision", flow=dict(_SPLINE, **_BIG), config=dict(_GMM, tempered_weights=True, **_LR_DECAY),
+        hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=20.0),
+        zipped=[dict(p_c=_R02), dict(p_c=float(pc_from_radius(0.01)))],
+        variants=(Variant("mlp64"), Variant("mlp128", config=dict(surrogate_hidden=(128, 128)))), seeds=(0, 1)),
 }
 EXPERIMENTS.update(TUNING)
 
@@ -372,7 +379,7 @@ def run_group(name: str, *, time_scale: float, batch: int, seeds: Optional[Seque
                   jax=jax.__version__, programs=programs, rows=rows)
     os.makedirs(out_dir, exist_ok=True)
     # a run of chosen variants gets its own file, so it never replaces the whole group's
-    stem = name if variants is None else f"{name}-{'+'.join(v.name for v in chosen)}"
+    stem = name if variants is None else f"{name}-{'-'.join(v.name for v in chosen)}"
     result["file"] = f"{stem}.json"
     with open(os.path.join(out_dir, result["file"]), "w") as fh:
         json.dump(result, fh, indent=1, sort_keys=True)

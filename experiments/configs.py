@@ -31,6 +31,7 @@ __all__ = [
     "RUN_CONTROL",
     "validate",
     "from_dict",
+    "saved_identity",
     "define_flags",
     "from_flags",
     "Built",
@@ -84,6 +85,8 @@ class RunConfig:
     unscale: bool = _f(False, "use sigma * f in the loss (non-sparse targets, thesis 6.1)")
     tempered_weights: bool = _f(False, "importance weights q~^(1/alpha)/p instead of METHOD's q~/p (the "
                                 "M-projection then aims at the I-projection's tempered target)")
+    flow_lr_decay: Any = _f(None, "start,length,factor: the flow's learning rate falls exponentially to "
+                            "flow_lr*factor between epochs start and start+length (default: constant)", "floats")
     pretrain_steps: int = _f(500, "maximum-likelihood steps fitting the flow to the uniform on the box (0: none)")
     # traced hyperparameters (Hyper)
     alpha_start: float = _f(0.9, "entropy weight at epoch 0")
@@ -163,6 +166,16 @@ def validate(cfg: RunConfig) -> RunConfig:
         v = getattr(cfg, name)
         if not (np.isfinite(v) and v >= 0):
             raise ConfigError(f"--{name} must be a number >= 0, got {v!r}")
+    decay = None
+    if cfg.flow_lr_decay is not None:
+        try:
+            decay = tuple(float(v) for v in cfg.flow_lr_decay)
+        except (TypeError, ValueError):
+            decay = ()
+        if not (len(decay) == 3 and all(np.isfinite(decay)) and decay[0] >= 0 and decay[1] > 0
+                and 0 < decay[2] <= 1):
+            raise ConfigError("--flow_lr_decay must be start,length,factor with start >= 0, length > 0 and "
+                              f"factor in (0, 1], got {cfg.flow_lr_decay!r}")
     pc_max = 1.0 / np.sqrt(2.0 * np.pi)
     if not (0.0 < cfg.p_c < pc_max):
         raise ConfigError(f"--p_c must lie in (0, 1/sqrt(2 pi) = {pc_max:.5f}), got {cfg.p_c!r}")
@@ -178,7 +191,19 @@ def validate(cfg: RunConfig) -> RunConfig:
             raise ConfigError(f"the box needs finite box_low < box_high in every dimension, got {low} and {high}")
         box = dict(box_low=low, box_high=high)
     return dataclasses.replace(cfg, target_kwargs=_kwargs(cfg.target_kwargs), surrogate_hidden=tuple(
-        int(h) for h in hidden), **box)
+        int(h) for h in hidden), flow_lr_decay=decay, **box)
+
+
+def saved_identity(saved: Mapping[str, Any]) -> dict:
+    """The identity of a stored config, with fields added since it was written at their defaults.
+
+    A stored config that no longer validates is returned as it is (check_config then names
+    the first field that differs).
+    """
+    try:
+        return from_dict(saved).identity()
+    except ConfigError:
+        return dict(saved)
 
 
 def from_dict(d: Mapping[str, Any]) -> RunConfig:
@@ -190,7 +215,7 @@ def from_dict(d: Mapping[str, Any]) -> RunConfig:
     d = dict(d)
     if "surrogate_hidden" in d:
         d["surrogate_hidden"] = tuple(d["surrogate_hidden"])
-    for k in ("box_low", "box_high"):
+    for k in ("box_low", "box_high", "flow_lr_decay"):
         if d.get(k) is not None:
             d[k] = tuple(d[k])
     return validate(RunConfig(**d))
@@ -292,7 +317,8 @@ def train_config(cfg: RunConfig, **overrides):
 
     kw = dict(batch_size=cfg.batch, inner_iters=cfg.inner_iters, fresh_inner_samples=cfg.fresh_inner_samples,
               buffer_size=cfg.buffer_size, surrogate_hidden=tuple(cfg.surrogate_hidden), unscale=cfg.unscale,
-              pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights)
+              pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights,
+              flow_lr_decay=cfg.flow_lr_decay)
     kw.update(overrides)
     return TrainConfig(**kw)
 

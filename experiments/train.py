@@ -103,14 +103,16 @@ def _open_run(workdir: str, cfg: configs.RunConfig, built: configs.Built):
                 saved = json.load(fh)
         except (OSError, json.JSONDecodeError) as err:
             raise ckpt.CheckpointError(f"{config_path} is unreadable ({type(err).__name__})") from None
-        ckpt.check_config(saved, identity, ignore=configs.RUN_CONTROL, where=f"work directory {workdir}")
+        ckpt.check_config(configs.saved_identity(saved), identity, ignore=configs.RUN_CONTROL,
+                          where=f"work directory {workdir}")
     key = jax.random.key(cfg.seed)
     abstract = jax.eval_shape(built.trainer.init, key, built.hyper)
     step = ckpt.latest_step(workdir) if os.path.isdir(workdir) else None
     if step is not None:
         with ckpt.Checkpointer(workdir, read_only=True) as reader:
             saved = reader.restore_config(step)
-            ckpt.check_config(saved, identity, ignore=configs.RUN_CONTROL, where=f"work directory {workdir}")
+            ckpt.check_config(configs.saved_identity(saved), identity, ignore=configs.RUN_CONTROL,
+                              where=f"work directory {workdir}")
             state, _ = reader.restore(abstract, step)
         if int(state.epoch) != step:
             raise ckpt.CheckpointError(f"checkpoint {step} in {workdir} holds epoch {int(state.epoch)}")
