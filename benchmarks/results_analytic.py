@@ -143,12 +143,18 @@ EXPERIMENTS: dict[str, Experiment] = {
         config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
         variants=_WEIGHTS + (_with(_TUNED, "tuned", hyper=dict(beta=20.0)),
                              _with(_TUNED, "tuned_lrdecay", config=_LR_DECAY, hyper=dict(beta=20.0)),
-                             _with(_TUNED, "xl_lrdecay", flow=_XL, config=_LR_DECAY, hyper=dict(beta=20.0)))),
+                             _with(_TUNED, "xl_lrdecay", flow=_XL, config=_LR_DECAY, hyper=dict(beta=20.0)),
+                             # not yet run: which of the two changes of xl_lrdecay does the work,
+                             # and a deeper decay (1e-3 -> 1e-5)
+                             _with(_TUNED, "xl", flow=_XL, hyper=dict(beta=20.0)),
+                             _with(_TUNED, "xl_lrdecay01", flow=_XL, config=dict(flow_lr_decay=(5000.0, 5000.0, 0.01)),
+                                   hyper=dict(beta=20.0)))),
     "sparse_gmm": Experiment(
         "sparse_gmm, rq-spline flow, α 1.0 -> 0.5 over 1,000 epochs, then β = 1",
         "sparse_gmm", "coverage 1.0, precision >= 0.5",
         config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0),
-        variants=_WEIGHTS + (_TUNED, _with(_TUNED, "tuned_lrdecay", config=_LR_DECAY))),
+        variants=_WEIGHTS + (_TUNED, _with(_TUNED, "tuned_lrdecay", config=_LR_DECAY),
+                             _with(_TUNED, "xl_lrdecay", flow=_XL, config=_LR_DECAY))),
     "planar2": Experiment(
         "planar, 2 links, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1",
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
