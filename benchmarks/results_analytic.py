@@ -28,7 +28,7 @@ Groups (``EXPERIMENTS``):
 
 Tuning groups (``--experiments=tuning``; ``TUNING``): ``collapse`` and ``collapse_lr`` (the
 I-projection alone with the exact reward gradient), ``gmm_buffer``, ``gmm_capacity``,
-``gmm_big``, ``gmm_surrogate``, ``sparse_scaling``, ``sparse_big``; ``--variants`` picks programs by name.
+``gmm_big``, ``gmm_surrogate``, ``gmm_precision``, ``sparse_scaling``, ``sparse_big``; ``--variants`` picks programs by name.
 
 Budget: the thesis's 10,000 epochs × 2,000 samples unless ``--time_scale`` (scales
 every epoch count: epochs and decay lengths) or ``--batch`` say otherwise; ``--quick``
@@ -56,7 +56,7 @@ from absl import app, flags
 
 import envs
 from flowps_jax import sweep as sweep_lib
-from flowps_jax.buffer import pc_from_radius
+from flowps_jax.buffer import pc_from_radius, radius_from_pc
 from flowps_jax.flows import make_flow
 from flowps_jax.train import TrainConfig, default_hyper, make_trainer
 
@@ -116,6 +116,10 @@ _TUNED = Variant("tuned", flow=_BIG, config=dict(tempered_weights=True), hyper=d
 # precision plateaued from epoch 7,000 on with the entropy 0.3-0.7 nats above the target's.
 _LR_DECAY = dict(flow_lr_decay=(5000.0, 5000.0, 0.05))
 _XL = dict(num_layers=12, num_bins=16, hidden=128)
+_R01 = float(pc_from_radius(0.01))
+# From the gmm_surrogate / gmm_precision tuning groups (CPU check): duplicate radius 0.01 and a
+# 128x128 surrogate each raised gmm's precision.
+_PRECISE = dict(surrogate_hidden=(128, 128))
 
 
 def _with(variant: Variant, name: str, *, flow=None, config=None, hyper=None) -> Variant:
@@ -264,8 +268,15 @@ TUNING: dict[str, Experiment] = {
         "decay): surrogate MLP 64x64 / 128x128 x duplicate radius 0.02 / 0.01",
         "gmm", "precision", flow=dict(_SPLINE, **_BIG), config=dict(_GMM, tempered_weights=True, **_LR_DECAY),
         hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=20.0),
-        zipped=[dict(p_c=_R02), dict(p_c=float(pc_from_radius(0.01)))],
+        zipped=[dict(p_c=_R02), dict(p_c=_R01)],
         variants=(Variant("mlp64"), Variant("mlp128", config=dict(surrogate_hidden=(128, 128)))), seeds=(0, 1)),
+    "gmm_precision": Experiment(
+        "gmm with tempered weights, β = 20, surrogate 128x128, duplicate radius 0.01: rq-spline 8 layers / "
+        "16 bins with and without the flow lr decay, and the xl flow (12 layers, width 128) with it",
+        "gmm", "precision", flow=dict(_SPLINE, **_BIG), config=dict(_GMM, tempered_weights=True, **_PRECISE),
+        hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=20.0, p_c=_R01),
+        variants=(Variant("L8_decay", config=_LR_DECAY), Variant("L8_nodecay"),
+                  Variant("xl_decay", flow=_XL, config=_LR_DECAY)), seeds=(0, 1)),
 }
 EXPERIMENTS.update(TUNING)
 
@@ -356,8 +367,11 @@ def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, s
 def _table(exp: Experiment, rows: Sequence[dict]) -> str:
     swept = [k for k in rows[0] if k in exp.axes or (exp.zipped and any(k in z for z in exp.zipped))]
     cols = ["variant", "seed", *swept, *[c for c in exp.columns if c in rows[0]], "reward_mean", "entropy"]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    # p_c values of different radii agree in their first digits (0.3989 vs 0.3988): show ρ
+    names = ["radius" if c == "p_c" else c for c in cols]
+    lines = ["| " + " | ".join(names) + " |", "|" + "---|" * len(cols)]
     for r in rows:
+        r = dict(r, p_c=float(radius_from_pc(r["p_c"]))) if "p_c" in swept else r
         cells = [f"{r[c]:.3g}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
