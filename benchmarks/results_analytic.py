@@ -152,13 +152,20 @@ EXPERIMENTS: dict[str, Experiment] = {
                              # and a deeper decay (1e-3 -> 1e-5)
                              _with(_TUNED, "xl", flow=_XL, hyper=dict(beta=20.0)),
                              _with(_TUNED, "xl_lrdecay01", flow=_XL, config=dict(flow_lr_decay=(5000.0, 5000.0, 0.01)),
-                                   hyper=dict(beta=20.0)))),
+                                   hyper=dict(beta=20.0)),
+                             # the gmm_surrogate / gmm_precision findings (CPU check): radius 0.01, surrogate 128x128
+                             _with(_TUNED, "precise", config=_PRECISE, hyper=dict(beta=20.0, p_c=_R01)),
+                             _with(_TUNED, "precise_lrdecay", config=dict(_PRECISE, **_LR_DECAY), hyper=dict(beta=20.0, p_c=_R01)),
+                             _with(_TUNED, "xl_precise_lrdecay", flow=_XL, config=dict(_PRECISE, **_LR_DECAY),
+                                   hyper=dict(beta=20.0, p_c=_R01)))),
     "sparse_gmm": Experiment(
         "sparse_gmm, rq-spline flow, α 1.0 -> 0.5 over 1,000 epochs, then β = 1",
         "sparse_gmm", "coverage 1.0, precision >= 0.5",
         config=_SPARSE, hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=1000.0, beta=1.0),
         variants=_WEIGHTS + (_TUNED, _with(_TUNED, "tuned_lrdecay", config=_LR_DECAY),
-                             _with(_TUNED, "xl_lrdecay", flow=_XL, config=_LR_DECAY))),
+                             _with(_TUNED, "xl_lrdecay", flow=_XL, config=_LR_DECAY),
+                             _with(_TUNED, "precise", config=_PRECISE, hyper=dict(p_c=_R01)),
+                             _with(_TUNED, "precise_lrdecay", config=dict(_PRECISE, **_LR_DECAY), hyper=dict(p_c=_R01)))),
     "planar2": Experiment(
         "planar, 2 links, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1",
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
