@@ -218,7 +218,7 @@ class TrainConfig:
         if self.flow_grad_clip is not None and not self.flow_grad_clip > 0:
             raise ValueError(f"TrainConfig.flow_grad_clip must be > 0 or None, got {self.flow_grad_clip!r}")
         if self.flow_lr_decay is not None:
-            decay = tuple(self.flow_lr_decay)
+            decay = tuple(self.flow_lr_decay) if isinstance(self.flow_lr_decay, (tuple, list)) else ()
             ok = len(decay) == 3 and all(isinstance(v, (int, float, np.integer, np.floating))
                                          and not isinstance(v, bool) and np.isfinite(v) for v in decay)
             if not (ok and decay[0] >= 0 and decay[1] > 0 and 0 < decay[2] <= 1):

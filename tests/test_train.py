@@ -101,7 +101,7 @@ def test_config_and_hyper_validation():
         default_hyper(flow_lr=[1e-3, -1.0])
     with pytest.raises(ValueError, match="unknown"):
         default_hyper(gamma=1.0)
-    for bad in ((10.0, 0.0, 0.1), (10.0, 5.0, 0.0), (10.0, 5.0, 1.5), (-1.0, 5.0, 0.1), (10.0, 5.0), (1, 2, float("nan"))):
+    for bad in ((10.0, 0.0, 0.1), (10.0, 5.0, 0.0), (10.0, 5.0, 1.5), (-1.0, 5.0, 0.1), (10.0, 5.0), (1, 2, float("nan")), 5.0):
         with pytest.raises(ValueError, match="flow_lr_decay"):
             TrainConfig(flow_lr_decay=bad)
     assert TrainConfig(flow_lr_decay=[10, 5, 0.5]).flow_lr_decay == (10.0, 5.0, 0.5)
