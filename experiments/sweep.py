@@ -133,17 +133,28 @@ def _check_labels(cfg: configs.RunConfig, labels) -> None:
                                           f"{cfg.inner_iters} (the static maximum)")
 
 
+def _saved_record(saved):
+    """A stored sweep record with RunConfig fields added since it was written at their defaults."""
+    saved = dict(saved)
+    grid = saved.pop("grid", None)
+    out = configs.saved_identity(saved)
+    if grid is not None:
+        out["grid"] = grid
+    return out
+
+
 def _open_sweep(workdir, record, runner, keys, hypers, keep):
     """Returns (checkpointer, states, epoch): resumed from the latest checkpoint, or fresh."""
     path = os.path.join(workdir, "sweep.json")
     if os.path.exists(path):
         with open(path) as fh:
-            ckpt.check_config(json.load(fh), record, ignore=configs.RUN_CONTROL, where=f"work directory {workdir}")
+            ckpt.check_config(_saved_record(json.load(fh)), record, ignore=configs.RUN_CONTROL,
+                              where=f"work directory {workdir}")
     abstract = jax.eval_shape(runner.init, keys, hypers)
     step = ckpt.latest_step(workdir) if os.path.isdir(workdir) else None
     if step is not None:
         with ckpt.Checkpointer(workdir, read_only=True) as reader:
-            ckpt.check_config(reader.restore_config(step), record, ignore=configs.RUN_CONTROL,
+            ckpt.check_config(_saved_record(reader.restore_config(step)), record, ignore=configs.RUN_CONTROL,
                               where=f"work directory {workdir}")
             states, _ = reader.restore(abstract, step)
         return ckpt.Checkpointer(workdir, max_to_keep=keep), runner.place(states), step

@@ -178,3 +178,14 @@ def test_write_table(tmp_path):
     assert (tmp_path / "t.csv").read_text().splitlines() == ["config,seed,beta,coverage", "0,0,0.5,1.0", "1,0,2.0,"]
     md = (tmp_path / "t.md").read_text().splitlines()
     assert md[0] == "| config | seed | beta | coverage |" and md[2] == "| 0 | 0 | 0.5 | 1 |"
+
+
+def test_a_sweep_record_from_before_a_new_field_still_matches():
+    """sweep.json of an older version (a RunConfig field missing) compares equal at that field's default."""
+    cfg = configs.RunConfig()
+    record = dict(cfg.to_dict(), grid=[{"seed": 0, "beta": 1.0}])
+    old = dict(record)
+    del old["flow_lr_decay"]
+    assert sweep_script._saved_record(old) == {k: v for k, v in record.items() if k not in configs.RUN_CONTROL}
+    changed = dict(old, grid=[{"seed": 1, "beta": 1.0}])
+    assert sweep_script._saved_record(changed)["grid"] != record["grid"]
