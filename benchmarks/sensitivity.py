@@ -27,15 +27,13 @@ import time
 
 import jax
 import numpy as np
-from absl import app, flags
+from absl import app
 
 from experiments import configs
 from flowps_jax import sweep as sweep_lib
 
-FLAGS = flags.FLAGS
-flags.DEFINE_boolean("quick", False, "CPU size: batch 128, 20 epochs, small networks (sweep.py --quick)")
-flags.DEFINE_integer("epochs", None, "epochs (default 200, quick 20)")
-flags.DEFINE_integer("batch", None, "samples per epoch (default 2000, quick 128)")
+# sweep.py's flags (--quick, --epochs, --batch; its --seeds is not used here) and configuration
+from benchmarks.sweep import FLAGS, benchmark_config
 
 _MARKS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
 
@@ -51,14 +49,11 @@ def _max_abs_diff(a, b) -> float:
 
 def main(argv):
     del argv
-    quick = FLAGS.quick
-    epochs = FLAGS.epochs or (20 if quick else 200)
-    batch = FLAGS.batch or (128 if quick else 2000)
-    if epochs < 1 or batch < 1:
-        raise app.UsageError(f"--epochs and --batch must be >= 1, got {epochs} and {batch}")
-    sizes = dict(num_layers=2, hidden=32, surrogate_hidden=(32, 32), buffer_size=64) if quick else {}
-    cfg = configs.validate(configs.RunConfig(target="gmm", flow="rq_spline", batch=batch, decay_epochs=epochs / 2,
-                                             epochs=epochs, pretrain_steps=0, **sizes))
+    try:
+        cfg = benchmark_config()
+    except configs.ConfigError as err:
+        raise app.UsageError(str(err)) from None
+    epochs, batch = cfg.epochs, cfg.batch
     built = configs.build(cfg)
     grid = sweep_lib.make_grid(built.hyper, [0], {"beta": [1.0]})
     key, hyper = grid.keys()[0], sweep_lib.take(grid.hypers, 0)

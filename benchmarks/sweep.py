@@ -42,14 +42,20 @@ def _timed(fn):
     return out, time.perf_counter() - t
 
 
-def main(argv):
-    del argv
+def benchmark_config() -> configs.RunConfig:
+    """The configuration every grid point shares, from --quick / --epochs / --batch."""
     quick = FLAGS.quick
     epochs = FLAGS.epochs or (20 if quick else 200)
     batch = FLAGS.batch or (128 if quick else 2000)
     sizes = dict(num_layers=2, hidden=32, surrogate_hidden=(32, 32), buffer_size=64) if quick else {}
-    cfg = configs.validate(configs.RunConfig(target="gmm", flow="rq_spline", batch=batch, decay_epochs=epochs / 2,
-                                             epochs=epochs, pretrain_steps=0, **sizes))
+    return configs.validate(configs.RunConfig(target="gmm", flow="rq_spline", batch=batch, decay_epochs=epochs / 2,
+                                              epochs=epochs, pretrain_steps=0, **sizes))
+
+
+def main(argv):
+    del argv
+    cfg = benchmark_config()
+    epochs, batch = cfg.epochs, cfg.batch
     built = configs.build(cfg)
     grid = sweep_lib.make_grid(built.hyper, list(range(FLAGS.seeds)), {"beta": [0.5, 1.0, 10.0, 20.0]})
     g = grid.size

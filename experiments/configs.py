@@ -142,6 +142,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     """
     from envs import TARGET_NAMES
     from flowps_jax.flows import FLOW_KINDS
+    from flowps_jax.train import check_flow_lr_decay
 
     if cfg.target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {cfg.target!r}; choose one of {', '.join(TARGET_NAMES)}")
@@ -166,16 +167,11 @@ def validate(cfg: RunConfig) -> RunConfig:
         v = getattr(cfg, name)
         if not (np.isfinite(v) and v >= 0):
             raise ConfigError(f"--{name} must be a number >= 0, got {v!r}")
-    decay = None
-    if cfg.flow_lr_decay is not None:
-        try:
-            decay = tuple(float(v) for v in cfg.flow_lr_decay)
-        except (TypeError, ValueError):
-            decay = ()
-        if not (len(decay) == 3 and all(np.isfinite(decay)) and decay[0] >= 0 and decay[1] > 0
-                and 0 < decay[2] <= 1):
-            raise ConfigError("--flow_lr_decay must be start,length,factor with start >= 0, length > 0 and "
-                              f"factor in (0, 1], got {cfg.flow_lr_decay!r}")
+    try:
+        decay = check_flow_lr_decay(cfg.flow_lr_decay)
+    except ValueError:
+        raise ConfigError("--flow_lr_decay must be start,length,factor with start >= 0, length > 0 and "
+                          f"factor in (0, 1], got {cfg.flow_lr_decay!r}") from None
     pc_max = 1.0 / np.sqrt(2.0 * np.pi)
     if not (0.0 < cfg.p_c < pc_max):
         raise ConfigError(f"--p_c must lie in (0, 1/sqrt(2 pi) = {pc_max:.5f}), got {cfg.p_c!r}")

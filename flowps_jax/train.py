@@ -51,6 +51,7 @@ __all__ = [
     "Hyper",
     "default_hyper",
     "check_hyper",
+    "check_flow_lr_decay",
     "TrainConfig",
     "TrainState",
     "Trainer",
@@ -132,6 +133,22 @@ def default_hyper(**overrides: ArrayLike) -> Hyper:
     hyper = Hyper(*arrays)
     check_hyper(hyper)
     return hyper
+
+
+def check_flow_lr_decay(value: Any) -> Optional[tuple]:
+    """``TrainConfig.flow_lr_decay`` as a tuple of floats (None stays None).
+
+    Raises ValueError unless it is (start >= 0, length > 0, factor in (0, 1]).
+    """
+    if value is None:
+        return None
+    decay = tuple(value) if isinstance(value, (tuple, list)) else ()
+    ok = len(decay) == 3 and all(isinstance(v, (int, float, np.integer, np.floating))
+                                 and not isinstance(v, bool) and np.isfinite(v) for v in decay)
+    if not (ok and decay[0] >= 0 and decay[1] > 0 and 0 < decay[2] <= 1):
+        raise ValueError("TrainConfig.flow_lr_decay must be (start >= 0, length > 0, factor in (0, 1]) "
+                         f"or None, got {value!r}")
+    return tuple(float(v) for v in decay)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -217,14 +234,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.nonfinite_floor must be finite or None, got {self.nonfinite_floor!r}")
         if self.flow_grad_clip is not None and not self.flow_grad_clip > 0:
             raise ValueError(f"TrainConfig.flow_grad_clip must be > 0 or None, got {self.flow_grad_clip!r}")
-        if self.flow_lr_decay is not None:
-            decay = tuple(self.flow_lr_decay) if isinstance(self.flow_lr_decay, (tuple, list)) else ()
-            ok = len(decay) == 3 and all(isinstance(v, (int, float, np.integer, np.floating))
-                                         and not isinstance(v, bool) and np.isfinite(v) for v in decay)
-            if not (ok and decay[0] >= 0 and decay[1] > 0 and 0 < decay[2] <= 1):
-                raise ValueError("TrainConfig.flow_lr_decay must be (start >= 0, length > 0, factor in (0, 1]) "
-                                 f"or None, got {self.flow_lr_decay!r}")
-            object.__setattr__(self, "flow_lr_decay", tuple(float(v) for v in decay))
+        object.__setattr__(self, "flow_lr_decay", check_flow_lr_decay(self.flow_lr_decay))
 
 
 @flax.struct.dataclass
