@@ -165,7 +165,10 @@ EXPERIMENTS: dict[str, Experiment] = {
         variants=_WEIGHTS + (_TUNED, _with(_TUNED, "tuned_lrdecay", config=_LR_DECAY),
                              _with(_TUNED, "xl_lrdecay", flow=_XL, config=_LR_DECAY),
                              _with(_TUNED, "precise", config=_PRECISE, hyper=dict(p_c=_R01)),
-                             _with(_TUNED, "precise_lrdecay", config=dict(_PRECISE, **_LR_DECAY), hyper=dict(p_c=_R01)))),
+                             _with(_TUNED, "precise_lrdecay", config=dict(_PRECISE, **_LR_DECAY), hyper=dict(p_c=_R01)),
+                             # sparse_big's β = 5 (higher precision on 3 of 4 CPU-check runs, one drop)
+                             # with the decay that holds what the run has reached
+                             _with(_TUNED, "beta5_lrdecay", config=_LR_DECAY, hyper=dict(beta=5.0)))),
     "planar2": Experiment(
         "planar, 2 links, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1",
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
