@@ -24,7 +24,7 @@ case $phase in
   tf32)
     for p in default highest; do
       echo "== jax_default_matmul_precision=$p"
-      JAX_DEFAULT_MATMUL_PRECISION=$p timeout $((limit / 2)) python3 benchmarks/sweep.py 2>&1 \
+      JAX_DEFAULT_MATMUL_PRECISION=$p timeout $((limit / 2)) python3 -m benchmarks.sweep 2>&1 \
         | grep -v '^[IWE][0-9]' | tee "$out/sweep_$p.log" | tail -n 12
     done ;;
   *) echo "gpu_analytic.sh: error: unknown phase $phase (results, sweeps, tf32)" >&2; exit 2 ;;

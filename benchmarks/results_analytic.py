@@ -447,7 +447,7 @@ def main(argv) -> int:
         return 2
     quick = FLAGS.quick
     time_scale = FLAGS.time_scale if FLAGS.time_scale is not None else (0.1 if quick else 1.0)
-    batch = FLAGS.batch or (500 if quick else 2000)
+    batch = FLAGS.batch if FLAGS.batch is not None else (500 if quick else 2000)
     if not time_scale > 0 or batch < 1:
         print(f"results_analytic.py: error: need time_scale > 0 and batch >= 1, got {time_scale}, {batch}",
               file=sys.stderr)
@@ -457,8 +457,12 @@ def main(argv) -> int:
     except ValueError:
         print(f"results_analytic.py: error: --seeds must be integers, got {FLAGS.seeds!r}", file=sys.stderr)
         return 2
-    eval_every = FLAGS.eval_every or (250 if quick else 1000)
-    eval_samples = FLAGS.eval_samples or (2000 if quick else 10000)
+    eval_every = FLAGS.eval_every if FLAGS.eval_every is not None else (250 if quick else 1000)
+    eval_samples = FLAGS.eval_samples if FLAGS.eval_samples is not None else (2000 if quick else 10000)
+    if eval_every < 1 or eval_samples < 1 or (FLAGS.pretrain_steps is not None and FLAGS.pretrain_steps < 0):
+        print(f"results_analytic.py: error: need eval_every >= 1, eval_samples >= 1 and pretrain_steps >= 0, got "
+              f"{eval_every}, {eval_samples}, {FLAGS.pretrain_steps}", file=sys.stderr)
+        return 2
     pretrain_steps = FLAGS.pretrain_steps if FLAGS.pretrain_steps is not None else (500 if quick else None)
     variants = [v.strip() for v in FLAGS.variants.split(",") if v.strip()] if FLAGS.variants else None
     if variants is not None:

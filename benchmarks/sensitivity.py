@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import platform
+import sys
 import time
 
 import jax
@@ -52,7 +53,8 @@ def main(argv):
     try:
         cfg = benchmark_config()
     except configs.ConfigError as err:
-        raise app.UsageError(str(err)) from None
+        print(f"sensitivity.py: error: {err}", file=sys.stderr)
+        return 2
     epochs, batch = cfg.epochs, cfg.batch
     built = configs.build(cfg)
     grid = sweep_lib.make_grid(built.hyper, [0], {"beta": [1.0]})

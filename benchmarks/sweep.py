@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import platform
+import sys
 import time
 
 import jax
@@ -45,8 +46,8 @@ def _timed(fn):
 def benchmark_config() -> configs.RunConfig:
     """The configuration every grid point shares, from --quick / --epochs / --batch."""
     quick = FLAGS.quick
-    epochs = FLAGS.epochs or (20 if quick else 200)
-    batch = FLAGS.batch or (128 if quick else 2000)
+    epochs = FLAGS.epochs if FLAGS.epochs is not None else (20 if quick else 200)
+    batch = FLAGS.batch if FLAGS.batch is not None else (128 if quick else 2000)
     sizes = dict(num_layers=2, hidden=32, surrogate_hidden=(32, 32), buffer_size=64) if quick else {}
     return configs.validate(configs.RunConfig(target="gmm", flow="rq_spline", batch=batch, decay_epochs=epochs / 2,
                                               epochs=epochs, pretrain_steps=0, **sizes))
@@ -54,7 +55,14 @@ def benchmark_config() -> configs.RunConfig:
 
 def main(argv):
     del argv
-    cfg = benchmark_config()
+    if FLAGS.seeds < 1:
+        print(f"sweep.py: error: --seeds must be a positive integer, got {FLAGS.seeds}", file=sys.stderr)
+        return 2
+    try:
+        cfg = benchmark_config()
+    except configs.ConfigError as err:
+        print(f"sweep.py: error: {err}", file=sys.stderr)
+        return 2
     epochs, batch = cfg.epochs, cfg.batch
     built = configs.build(cfg)
     grid = sweep_lib.make_grid(built.hyper, list(range(FLAGS.seeds)), {"beta": [0.5, 1.0, 10.0, 20.0]})

@@ -67,6 +67,10 @@ def test_tiny_group_writes_rows_curves_and_table(tmp_path, monkeypatch):
     (["--experiments=gmm", "--variants=nope"], "unknown variant"),
     (["--experiments=gmm", "--time_scale=0"], "time_scale > 0"),
     (["--experiments=gmm", "--seeds=a"], "--seeds must be integers"),
+    (["--experiments=gmm", "--batch=0"], "batch >= 1"),
+    (["--experiments=gmm", "--eval_every=0"], "eval_every >= 1"),
+    (["--experiments=gmm", "--eval_samples=-1"], "eval_samples >= 1"),
+    (["--experiments=gmm", "--pretrain_steps=-1"], "pretrain_steps >= 0"),
 ])
 def test_bad_flags_are_one_line_errors(args, message, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "benchmarks.results_analytic", *args,
