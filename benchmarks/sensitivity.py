@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import os
 import platform
-import sys
 import time
 
 import jax
@@ -34,7 +33,7 @@ from experiments import configs
 from flowps_jax import sweep as sweep_lib
 
 # sweep.py's flags (--quick, --epochs, --batch; its --seeds is not used here) and configuration
-from benchmarks.sweep import FLAGS, benchmark_config
+from benchmarks.sweep import FLAGS, checked_config
 
 _MARKS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
 
@@ -50,10 +49,8 @@ def _max_abs_diff(a, b) -> float:
 
 def main(argv):
     del argv
-    try:
-        cfg = benchmark_config()
-    except configs.ConfigError as err:
-        print(f"sensitivity.py: error: {err}", file=sys.stderr)
+    cfg = checked_config("sensitivity.py")
+    if cfg is None:
         return 2
     epochs, batch = cfg.epochs, cfg.batch
     built = configs.build(cfg)

@@ -22,6 +22,7 @@ import os
 import platform
 import sys
 import time
+from typing import Optional
 
 import jax
 import numpy as np
@@ -53,15 +54,22 @@ def benchmark_config() -> configs.RunConfig:
                                               epochs=epochs, pretrain_steps=0, **sizes))
 
 
+def checked_config(prog: str) -> Optional[configs.RunConfig]:
+    """``benchmark_config()``, or None after printing its error as one line ``prog: error: ...``."""
+    try:
+        return benchmark_config()
+    except configs.ConfigError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return None
+
+
 def main(argv):
     del argv
     if FLAGS.seeds < 1:
         print(f"sweep.py: error: --seeds must be a positive integer, got {FLAGS.seeds}", file=sys.stderr)
         return 2
-    try:
-        cfg = benchmark_config()
-    except configs.ConfigError as err:
-        print(f"sweep.py: error: {err}", file=sys.stderr)
+    cfg = checked_config("sweep.py")
+    if cfg is None:
         return 2
     epochs, batch = cfg.epochs, cfg.batch
     built = configs.build(cfg)
