@@ -168,14 +168,23 @@ EXPERIMENTS: dict[str, Experiment] = {
                              _with(_TUNED, "precise_lrdecay", config=dict(_PRECISE, **_LR_DECAY), hyper=dict(p_c=_R01)),
                              # sparse_big's β = 5 (higher precision on 3 of 4 CPU-check runs, one drop)
                              # with the decay that holds what the run has reached
-                             _with(_TUNED, "beta5_lrdecay", config=_LR_DECAY, hyper=dict(beta=5.0)))),
+                             _with(_TUNED, "beta5_lrdecay", config=_LR_DECAY, hyper=dict(beta=5.0)),
+                             # beta5_lrdecay lost one mode's share on 1 of 4 seeds (H100): a larger β
+                             # weighs the M-projection, whose weights pull a starved mode back, more
+                             _with(_TUNED, "beta20_lrdecay", config=_LR_DECAY, hyper=dict(beta=20.0)))),
     "planar2": Experiment(
         "planar, 2 links, α 1.0 -> 0.5 over 2,000 epochs, I = 12, β = 1",
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
         target_kwargs=dict(n_links=2), config=_SPARSE,
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0),
         variants=_WEIGHTS + (_TUNED, Variant("tempered_big", flow=_BIG, config=dict(tempered_weights=True)),
-                             Variant("tempered_big_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY))),
+                             Variant("tempered_big_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY)),
+                             # the branch shares drift seed by seed (0.35-0.55) under β = 1; a larger β
+                             # weighs the M-projection's restoring pull on an under-weighted branch more
+                             Variant("beta5_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY),
+                                     hyper=dict(beta=5.0)),
+                             Variant("beta20_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY),
+                                     hyper=dict(beta=20.0))),
         columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
     "planar7": _PLANAR7,
     "planar7_noprior": dataclasses.replace(
