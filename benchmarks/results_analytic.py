@@ -184,7 +184,13 @@ EXPERIMENTS: dict[str, Experiment] = {
                              Variant("beta5_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY),
                                      hyper=dict(beta=5.0)),
                              Variant("beta20_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY),
-                                     hyper=dict(beta=20.0))),
+                                     hyper=dict(beta=20.0)),
+                             # measured (H100): β = 5 / 20 lower the success rate; under β = 1 the entropy
+                             # falls from the target's -0.23 nats at epoch 2,000 (β switching on) to -2..-3
+                             # by 10,000, the M-projection fitting the buffer's few points; so the
+                             # I-projection alone, with and without the decay
+                             Variant("beta0", flow=_BIG, hyper=dict(beta=0.0)),
+                             Variant("beta0_lrdecay", flow=_BIG, config=_LR_DECAY, hyper=dict(beta=0.0))),
         columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
     "planar7": _PLANAR7,
     "planar7_noprior": dataclasses.replace(
