@@ -63,6 +63,7 @@ __all__ = [
     "planar_reward",
     "planar_exact_success_rate",
     "planar_exact_success_rate_np",
+    "planar_exact_entropy_np",
     "grid_cells",
     "PLANAR_GOAL",
     "PLANAR_GOAL_VAR",
@@ -404,14 +405,8 @@ def planar_exact_success_rate(alpha: Array | float, n_grid: int = 1024,
     return jnp.sum(jnp.where(_tip_distance(centres) < PLANAR_SUCCESS_RADIUS, w, 0.0))
 
 
-def planar_exact_success_rate_np(alpha, n_grid: int = 4096, prior: bool = False,
-                                 chunk: int = 512):
-    """float64 numpy version of ``planar_exact_success_rate`` (row chunks; any n_grid).
-
-    ``alpha`` may be a scalar (returns a float) or a sequence (returns an array), sharing
-    one pass over the grid.
-    """
-    alphas = np.atleast_1d(np.asarray(alpha, np.float64))
+def _planar2_grid_np(n_grid: int, prior: bool, chunk: int):
+    """float64 rewards r(c), success flags and cell side h of the 2-link arm's n_grid^2 midpoint grid."""
     h = 2 * np.pi / n_grid
     axis = -np.pi + h * (np.arange(n_grid) + 0.5)
     l = PLANAR_TOTAL_LENGTH / 2
@@ -426,14 +421,43 @@ def planar_exact_success_rate_np(alpha, n_grid: int = 4096, prior: bool = False,
             r = r - 0.5 * a**2 / PLANAR_PRIOR_VAR_FIRST - 0.5 * b**2 / PLANAR_PRIOR_VAR_REST
         r_all.append(r.ravel())
         hits.append((d2 < PLANAR_SUCCESS_RADIUS**2).ravel())
-    r_all = np.concatenate(r_all)
-    hits = np.concatenate(hits)
+    return np.concatenate(r_all), np.concatenate(hits), h
+
+
+def planar_exact_success_rate_np(alpha, n_grid: int = 4096, prior: bool = False,
+                                 chunk: int = 512):
+    """float64 numpy version of ``planar_exact_success_rate`` (row chunks; any n_grid).
+
+    ``alpha`` may be a scalar (returns a float) or a sequence (returns an array), sharing
+    one pass over the grid.
+    """
+    r_all, hits, _ = _planar2_grid_np(n_grid, prior, chunk)
     rates = []
-    for a in alphas:
+    for a in np.atleast_1d(np.asarray(alpha, np.float64)):
         w = np.exp((r_all - r_all.max()) / a)
         rates.append(w[hits].sum() / w.sum())
     rates = np.asarray(rates)
     return float(rates[0]) if np.ndim(alpha) == 0 else rates
+
+
+def planar_exact_entropy_np(alpha, n_grid: int = 4096, prior: bool = False,
+                            chunk: int = 512):
+    """Differential entropy (nats) of the exact tempered 2-link target q~^(1/alpha) on its box.
+
+    Midpoint rule in float64: with the cell masses pi_c = softmax(r(c)/alpha) and cells of
+    side h, the density is pi_c / h^2 on cell c, so H = -sum_c pi_c log pi_c + 2 log h.
+    The yardstick beside the policy's entropy estimate: a policy can hit the target's
+    success rate while being far sharper or wider than the target.  ``alpha`` as in
+    ``planar_exact_success_rate_np``.
+    """
+    r_all, _, h = _planar2_grid_np(n_grid, prior, chunk)
+    values = []
+    for a in np.atleast_1d(np.asarray(alpha, np.float64)):
+        logw = (r_all - r_all.max()) / a
+        logpi = logw - np.log(np.exp(logw).sum())
+        values.append(-np.sum(np.exp(logpi) * logpi) + 2.0 * np.log(h))
+    values = np.asarray(values)
+    return float(values[0]) if np.ndim(alpha) == 0 else values
 
 
 def _planar_reference_rate(alpha: Array, n_links: int, prior: bool, n_grid: int) -> Array:

@@ -285,6 +285,26 @@ def test_planar_exact_success_rate_grid_and_monte_carlo():
     assert abs(float(rate(1.0, 1024, False)) - est) < 4 * se
 
 
+def test_planar_exact_entropy_grid_and_monte_carlo():
+    # uniform limit: alpha -> infinity flattens q~^(1/alpha) to the uniform on the box
+    assert abs(T.planar_exact_entropy_np(1e6, 256) - math.log(4 * math.pi**2)) < 1e-6
+    # grid converged; sharper at alpha = 0.5 than at 1
+    coarse, fine = T.planar_exact_entropy_np([0.5, 1.0], 1024), T.planar_exact_entropy_np([0.5, 1.0], 2048)
+    np.testing.assert_allclose(coarse, fine, atol=1e-4)
+    assert fine[0] < fine[1]
+    # independent check: H = -E_p[log p] by self-normalised importance sampling from the
+    # uniform box, with log Z from the same samples and this file's own reward
+    x = np.random.default_rng(5).uniform(-np.pi, np.pi, (400_000, 2))
+    r = _np_planar_reward(x, False)
+    for alpha, grid in zip((0.5, 1.0), fine):
+        logq = r / alpha
+        w = np.exp(logq - logq.max())
+        neg_logp = -(logq - (np.log(w.mean()) + logq.max() + math.log(4 * math.pi**2)))
+        est = (w * neg_logp).sum() / w.sum()
+        se = np.sqrt(np.sum(w**2 * (neg_logp - est) ** 2)) / w.sum()
+        assert abs(grid - est) < 4 * se + 0.01
+
+
 def test_planar_evaluate_on_hand_made_samples():
     target = envs.make_target("planar", reference_grid=256)
     evaluate = jax.jit(target.evaluate, static_argnums=2)
