@@ -10,9 +10,11 @@ import inspect
 
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
-__all__ = ["Target", "TARGET_NAMES", "make_target"]
+__all__ = ["Target", "TARGET_NAMES", "GRASP_TARGET_NAMES", "make_target"]
 
-TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar", "grasp3", "grasp7")
+# The simulated grasps (envs/grasp.py): a rollout and a 7-DOF grasp map in Target.info.
+GRASP_TARGET_NAMES = ("grasp3", "grasp7")
+TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar") + GRASP_TARGET_NAMES
 
 _ANALYTIC = {
     "gmm": make_gmm,
@@ -31,7 +33,7 @@ def make_target(name: str, **kwargs) -> Target:
     """
     if name not in TARGET_NAMES:
         raise ValueError(f"unknown target {name!r}; valid names: {', '.join(TARGET_NAMES)}")
-    if name in ("grasp3", "grasp7"):
+    if name in GRASP_TARGET_NAMES:
         from envs.grasp import make_grasp_target  # lazy: MuJoCo/MJX only when needed
 
         return make_grasp_target(name, **kwargs)

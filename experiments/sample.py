@@ -44,6 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import envs
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
 
@@ -66,7 +67,7 @@ def load_run(workdir: str, simulator: str | None = None):
         except (configs.ConfigError, TypeError) as err:
             raise ckpt.CheckpointError(f"config of the checkpoint in {workdir} is not a run config ({err})") from None
         if simulator:
-            if cfg.target not in ("grasp3", "grasp7"):
+            if cfg.target not in envs.GRASP_TARGET_NAMES:
                 raise configs.ConfigError(f"--simulator applies to grasp targets; {workdir} trained {cfg.target!r}")
             from envs.grasp import GRASP_BACKENDS
 
@@ -98,7 +99,7 @@ def success_fn(target) -> Callable | None:
         radius = float(info["success_radius"])
         tip = info["tip"]
         return lambda x: jnp.linalg.norm(tip(x) - goal, axis=-1) < radius
-    if target.name in ("grasp3", "grasp7"):
+    if target.name in envs.GRASP_TARGET_NAMES:
         rollout, to7 = info["rollout"], info["to_grasp7"]
         return lambda x: rollout(to7(jnp.asarray(x, jnp.float32)))[1]
     return None
@@ -106,7 +107,7 @@ def success_fn(target) -> Callable | None:
 
 def outcome_fn(target) -> Callable:
     """x (N, D) -> (reward (N,), success (N,) bool or None), one simulation for grasps."""
-    if target.name in ("grasp3", "grasp7"):
+    if target.name in envs.GRASP_TARGET_NAMES:
         rollout, to7 = target.info["rollout"], target.info["to_grasp7"]
 
         def grasp(x):
@@ -201,7 +202,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
 
     cfg, built, state = load_run(workdir, simulator)
     target, flow = built.target, built.flow
-    if render and target.name not in ("grasp3", "grasp7"):
+    if render and target.name not in envs.GRASP_TARGET_NAMES:
         raise configs.ConfigError(f"--render draws grasp attempts; target {target.name!r} has none")
     out = out or os.path.join(workdir, "samples.npz")
     out_dir = os.path.dirname(os.path.abspath(out))
@@ -224,7 +225,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
             arrays["success"] = success.astype(bool)
         log(f"re-evaluated {num_samples} samples: mean reward {arrays['reward'].mean():.4g}" + (
             f", success rate {arrays['success'].mean():.3f}" if "success" in arrays else ""))
-        if target.name in ("grasp3", "grasp7"):
+        if target.name in envs.GRASP_TARGET_NAMES:
             from envs.grasp import count_yaw_modes
 
             yaw = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))[:, 5]

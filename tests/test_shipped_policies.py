@@ -14,11 +14,12 @@ import jax
 import numpy as np
 import pytest
 
+import envs
 from envs.grasp import expand_grasp3, reference_rollout
 from experiments.sample import _surrogate_of, load_run
 
 MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
-SHIPPED = [name for name in ("grasp3", "grasp7") if os.path.isdir(os.path.join(MODELS, name))]
+SHIPPED = [name for name in envs.GRASP_TARGET_NAMES if os.path.isdir(os.path.join(MODELS, name))]
 # Required share of the top-10 by surrogate that grasp in one try. grasp3's policy succeeds
 # 81% of the time and its top-25 250 of 250 re-tries; grasp7's policy only 11% (BENCHMARKS.md),
 # its top-10 by surrogate 8-10 of 10 over five seeds, so 6 of 10 is far above the policy's own
