@@ -127,6 +127,12 @@ def _with(variant: Variant, name: str, *, flow=None, config=None, hyper=None) ->
     return Variant(name, flow=dict(variant.flow, **(flow or {})), config=dict(variant.config, **(config or {})),
                    hyper=dict(variant.hyper, **(hyper or {})), split_batch=variant.split_batch)
 
+# planar2: tempered weights with the larger flow at the default radius (the small radius of
+# _TUNED made the policy too sharp), with and without the decay; and the I-projection alone.
+_TEMPERED_BIG = Variant("tempered_big", flow=_BIG, config=dict(tempered_weights=True))
+_TEMPERED_BIG_LRDECAY = _with(_TEMPERED_BIG, "tempered_big_lrdecay", config=_LR_DECAY)
+_PLANAR_BETA0 = Variant("beta0", flow=_BIG, hyper=dict(beta=0.0))
+
 # The gmm sweeps as the thesis ran them (σ-scaling undone in the loss, §6.1) and with
 # the scaling kept (the smoothing of §4.3 acting as an annealing while σ > 1).
 _SCALING = (Variant("sigma_undone"), Variant("sigma_kept", config=dict(unscale=False)))
@@ -179,20 +185,16 @@ EXPERIMENTS: dict[str, Experiment] = {
         "planar", "success within 0.05 of the exact tempered target's; each branch 40-60 %",
         target_kwargs=dict(n_links=2), config=_SPARSE,
         hyper=dict(alpha_start=1.0, alpha_end=0.5, decay_epochs=2000.0, beta=1.0),
-        variants=_WEIGHTS + (_TUNED, Variant("tempered_big", flow=_BIG, config=dict(tempered_weights=True)),
-                             Variant("tempered_big_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY)),
+        variants=_WEIGHTS + (_TUNED, _TEMPERED_BIG, _TEMPERED_BIG_LRDECAY,
                              # the branch shares drift seed by seed (0.35-0.55) under β = 1; a larger β
                              # weighs the M-projection's restoring pull on an under-weighted branch more
-                             Variant("beta5_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY),
-                                     hyper=dict(beta=5.0)),
-                             Variant("beta20_lrdecay", flow=_BIG, config=dict(tempered_weights=True, **_LR_DECAY),
-                                     hyper=dict(beta=20.0)),
+                             _with(_TEMPERED_BIG_LRDECAY, "beta5_lrdecay", hyper=dict(beta=5.0)),
+                             _with(_TEMPERED_BIG_LRDECAY, "beta20_lrdecay", hyper=dict(beta=20.0)),
                              # measured (H100): β = 5 / 20 lower the success rate; under β = 1 the entropy
                              # falls from the target's -0.23 nats at epoch 2,000 (β switching on) to -2..-3
                              # by 10,000, the M-projection fitting the buffer's few points; so the
                              # I-projection alone, with and without the decay
-                             Variant("beta0", flow=_BIG, hyper=dict(beta=0.0)),
-                             Variant("beta0_lrdecay", flow=_BIG, config=_LR_DECAY, hyper=dict(beta=0.0))),
+                             _PLANAR_BETA0, _with(_PLANAR_BETA0, "beta0_lrdecay", config=_LR_DECAY)),
         columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
     "planar7": _PLANAR7,
     "planar7_noprior": dataclasses.replace(
