@@ -405,6 +405,12 @@ def planar_exact_success_rate(alpha: Array | float, n_grid: int = 1024,
     return jnp.sum(jnp.where(_tip_distance(centres) < PLANAR_SUCCESS_RADIUS, w, 0.0))
 
 
+def _per_alpha(alpha, fn):
+    """fn(a) for a scalar alpha (a float) or for each of a sequence (an array)."""
+    values = np.asarray([fn(a) for a in np.atleast_1d(np.asarray(alpha, np.float64))])
+    return float(values[0]) if np.ndim(alpha) == 0 else values
+
+
 def _planar2_grid_np(n_grid: int, prior: bool, chunk: int):
     """float64 rewards r(c), success flags and cell side h of the 2-link arm's n_grid^2 midpoint grid."""
     h = 2 * np.pi / n_grid
@@ -432,12 +438,12 @@ def planar_exact_success_rate_np(alpha, n_grid: int = 4096, prior: bool = False,
     one pass over the grid.
     """
     r_all, hits, _ = _planar2_grid_np(n_grid, prior, chunk)
-    rates = []
-    for a in np.atleast_1d(np.asarray(alpha, np.float64)):
+
+    def rate(a):
         w = np.exp((r_all - r_all.max()) / a)
-        rates.append(w[hits].sum() / w.sum())
-    rates = np.asarray(rates)
-    return float(rates[0]) if np.ndim(alpha) == 0 else rates
+        return w[hits].sum() / w.sum()
+
+    return _per_alpha(alpha, rate)
 
 
 def planar_exact_entropy_np(alpha, n_grid: int = 4096, prior: bool = False,
@@ -451,13 +457,13 @@ def planar_exact_entropy_np(alpha, n_grid: int = 4096, prior: bool = False,
     ``planar_exact_success_rate_np``.
     """
     r_all, _, h = _planar2_grid_np(n_grid, prior, chunk)
-    values = []
-    for a in np.atleast_1d(np.asarray(alpha, np.float64)):
+
+    def entropy(a):
         logw = (r_all - r_all.max()) / a
         logpi = logw - np.log(np.exp(logw).sum())
-        values.append(-np.sum(np.exp(logpi) * logpi) + 2.0 * np.log(h))
-    values = np.asarray(values)
-    return float(values[0]) if np.ndim(alpha) == 0 else values
+        return -np.sum(np.exp(logpi) * logpi) + 2.0 * np.log(h)
+
+    return _per_alpha(alpha, entropy)
 
 
 def _planar_reference_rate(alpha: Array, n_links: int, prior: bool, n_grid: int) -> Array:
