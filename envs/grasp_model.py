@@ -46,6 +46,7 @@ __all__ = [
     "BRICK_CENTRE",
     "BRICK_HALF_SIZE",
     "MAX_OPENING",
+    "MODELS_DIR",
     "SCENE_XML",
     "build_models",
     "control_schedule",
@@ -55,8 +56,12 @@ __all__ = [
     "near_brick_actions",
 ]
 
-SCENE_XML = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                         "models", "grasp_scene.xml")
+#: models/ (the MJCF scene and the shipped policies): envs/models inside an installed wheel
+#: (package data, pyproject.toml), else models/ at the top of the source tree.
+MODELS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models")
+if not os.path.isdir(MODELS_DIR):
+    MODELS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
+SCENE_XML = os.path.join(MODELS_DIR, "grasp_scene.xml")
 
 #: Centre of the brick's body box at rest (its bottom face's centre is (0.6, 0, 0)), mu_t.
 BRICK_CENTRE = np.array([0.6, 0.0, 0.0048], np.float64)

@@ -4,8 +4,10 @@
     python -m experiments.sample --workdir=models/grasp3 --reevaluate --top_k=25 --render
 
 ``--workdir`` is a run's work directory or a shipped policy's folder in ``models/`` (the
-same layout: ``checkpoints/`` written by train.py). The configuration comes from the
-checkpoint itself, so no other flag is needed to rebuild the policy.
+same layout: ``checkpoints/`` written by train.py; ``models/NAME`` absent from the cwd is
+read from the installed package, ``envs.grasp_model.MODELS_DIR``, and the outputs still go to
+``models/NAME/`` under the cwd). The configuration comes from the checkpoint itself, so no
+other flag is needed to rebuild the policy.
 
 Writes ``--out`` (default ``<workdir>/samples.npz``) with
 
@@ -58,6 +60,7 @@ def load_run(workdir: str, simulator: str | None = None):
     (``envs.grasp.make_grasp_target``): a policy trained with MJX on a GPU re-evaluates in
     plain MuJoCo on a CPU machine, about 12x faster there. The policy itself is unchanged.
     """
+    workdir = _shipped(workdir)
     if not os.path.isdir(workdir):
         raise ckpt.CheckpointError(f"no run directory {workdir}")
     with ckpt.Checkpointer(workdir, read_only=True) as reader:
@@ -80,6 +83,17 @@ def load_run(workdir: str, simulator: str | None = None):
         abstract = jax.eval_shape(built.trainer.init, jax.random.key(cfg.seed), built.hyper)
         state, _ = reader.restore(abstract)
     return cfg, built, state
+
+
+def _shipped(workdir: str) -> str:
+    """``workdir``, or for ``models/NAME`` absent from the cwd the shipped policy NAME of the package."""
+    head, name = os.path.split(os.path.normpath(workdir))
+    if os.path.isdir(workdir) or head != "models":
+        return workdir
+    from envs.grasp_model import MODELS_DIR
+
+    shipped = os.path.join(MODELS_DIR, name)
+    return shipped if os.path.isdir(shipped) else workdir
 
 
 def _surrogate_of(built):
