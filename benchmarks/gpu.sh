@@ -1,0 +1,127 @@
+#!/usr/bin/env bash
+# The one entry point for GPU work (BENCHMARKS.md, benchmarks/results_analytic.md). The GPU
+# machine runs Python 3.12 with jax 0.11 (CUDA), flax, optax, orbax-checkpoint, chex, absl-py,
+# tqdm, rich, matplotlib and pytest installed, and reaches no package index; the rest travels
+# as wheels in .whl/, built here from requirements/lock-py3.12.txt:
+#   bash benchmarks/gpu.sh wheels                    # here (needs the index): .whl/ for cp312 manylinux x86_64
+# On the device machine, from the repo root with .whl/ beside it: every job below first installs
+# .whl/ into $FLOWPS_SITE (default /tmp/site; once per set of wheels) and puts it and the repo on
+# PYTHONPATH; without .whl/ the environment is taken as it is. Logs go to $OUT (or ./gpu_out).
+#   bash benchmarks/gpu.sh tests [PYTEST ARGS]       # the lock check, then the tests that need no display
+#                                                    #   (default: -k "not render and not wheel")
+#   bash benchmarks/gpu.sh session                   # grasp3 training, flows.py --quick, sweep.py
+#   bash benchmarks/gpu.sh train7 SECONDS            # grasp7 training (gpu_runs/grasp7b's settings)
+#   bash benchmarks/gpu.sh train3 SECONDS            # grasp3 training (current physics)
+#   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
+#   bash benchmarks/gpu.sh sample NAME               # gpu_runs/NAME: top-25 x 10 re-tries + de-biased ranking
+#   bash benchmarks/gpu.sh results SECONDS [GROUPS]  # results_analytic: the "results to reach", thesis budget
+#   bash benchmarks/gpu.sh sweeps SECONDS [GROUPS]   # results_analytic: the thesis's sweeps and gmm40
+#   bash benchmarks/gpu.sh tf32 SECONDS              # sweep.py, default vs highest matmul precision
+# Training (train7, train3) resumes from its work directory in gpu_runs/ (git-ignored, carried
+# back and forth as needed) when it holds a checkpoint. Environment: G3_EPOCHS, G3_DECAY
+# (session: 400, 200; train3: 300, 150), G7_EPOCHS, G7_DECAY (1400, 400), SIM_PRESETS
+# (default,it4_ls4,lean,tf32), RA_FLAGS (flags added to results_analytic, e.g. --variants=tuned;
+# each group writes $OUT/ra/<group>.json as soon as it ends, so a run cut short keeps those).
+set -u
+cd "$(dirname "$0")/.."
+out=${OUT:-gpu_out}
+export PYTHONUNBUFFERED=1
+usage="usage: bash benchmarks/gpu.sh wheels|tests|session|train7|train3|sim|sample|results|sweeps|tf32 [ARGS]"
+[ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
+phase=$1; shift
+
+if [ "$phase" = wheels ]; then
+  rm -rf .whl && mkdir .whl
+  python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+    --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
+    --platform manylinux2014_x86_64 -d .whl -r requirements/lock-py3.12.txt || exit 1
+  ls .whl && du -sh .whl
+  exit 0
+fi
+
+# needs NAME N ARGS...: exit 2 with a one-line message unless ARGS holds at least N arguments
+needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
+case $phase in
+  tests|session) ;;
+  train7|train3|sim|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
+  *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
+esac
+
+site=${FLOWPS_SITE:-/tmp/site}
+if compgen -G ".whl/*.whl" > /dev/null; then
+  if [ "$(ls .whl)" != "$(cat "$site/.flowps-wheels" 2>/dev/null)" ]; then
+    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$site" .whl/*.whl \
+      || exit 1
+    ls .whl > "$site/.flowps-wheels"
+  fi
+  export PYTHONPATH="$site:$PWD${PYTHONPATH:+:$PYTHONPATH}"
+else
+  export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
+fi
+mkdir -p "$out"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
+python3 -c "import sys, jax; print('python', sys.version.split()[0], 'jax', jax.__version__, jax.devices())"
+
+# step NAME SECONDS CMD...: CMD under a time limit into $out/NAME.log, then its tail
+step() { local name=$1 limit=$2; shift 2; echo "== $name"; timeout "$limit" "$@" > "$out/$name.log" 2>&1; echo "rc=$?" >> "$out/$name.log"; tail -n 25 "$out/$name.log" | grep -v -i warp; }
+
+# train NAME SECONDS FLAGS...: experiments.train with the flags shared by both grasp tasks
+train() {
+  local name=$1 limit=$2; shift 2
+  mkdir -p gpu_runs
+  timeout "$limit" python3 -m experiments.train --chunk=50 --checkpoint_every=50 \
+    --keep_checkpoints=2 --alpha_start=1.0 --alpha_end=0.5 --pretrain_steps=1000 \
+    --workdir="gpu_runs/$name" --noprogress "$@" 2>&1 | grep -v -i warp \
+    | tee "$out/train_$name.log" | tail -n 8
+}
+
+# results_analytic SECONDS GROUPS: benchmarks.results_analytic into $out/ra
+results_analytic() {
+  mkdir -p "$out/ra"
+  timeout "$1" python3 -m benchmarks.results_analytic --experiments="$2" --out_dir="$out/ra" \
+    ${RA_FLAGS:-} > "$out/ra/log_$phase.txt" 2>&1
+  echo "rc=$?"
+  grep -v '^[IWE][0-9]' "$out/ra/log_$phase.txt" | tail -n 150
+}
+
+case $phase in
+  tests)
+    [ $# -gt 0 ] || set -- -k "not render and not wheel"
+    python3 tools/lock.py check -v | tee "$out/lock_check.txt"
+    python3 -m pytest -q tests "$@" 2>&1 | tee "$out/tests.log" | grep -v -i warp | tail -n 40
+    exit "${PIPESTATUS[0]}"
+    ;;
+  session)
+    step grasp3_train 300 python3 -m experiments.train --target=grasp3 --epochs=${G3_EPOCHS:-400} --chunk=50 \
+      --checkpoint_every=200 --alpha_start=1.0 --decay_epochs=${G3_DECAY:-200} --pretrain_steps=1000 \
+      --workdir="$out/grasp3" --noprogress
+    step flows 120 python3 benchmarks/flows.py --quick
+    step sweep 150 python3 benchmarks/sweep.py
+    ;;
+  train7)
+    train grasp7b "$1" --target=grasp7 --target_kwargs=success_low=0.0001,reward_v=0.0001 \
+      --epochs=${G7_EPOCHS:-1400} --decay_epochs=${G7_DECAY:-400} --beta=1.0 --flow_lr=0.0003
+    ;;
+  train3)
+    train grasp3 "$1" --target=grasp3 --epochs=${G3_EPOCHS:-300} --decay_epochs=${G3_DECAY:-150} \
+      --beta=1.0
+    ;;
+  sim)
+    timeout "$1" python3 benchmarks/grasp_sim.py --presets=${SIM_PRESETS:-default,it4_ls4,lean,tf32} \
+      --batches=2000 --first_only_batches=8192 --agreement=2000 --repeats=3 \
+      --json="$out/grasp_sim.jsonl" 2>&1 | grep -v -i warp | tee "$out/grasp_sim.log" | tail -n 14
+    ;;
+  sample)
+    python3 -m experiments.sample --workdir="gpu_runs/$1" --num_samples=2000 --reevaluate \
+      --top_k=25 --retries=10 --out="$out/${1}_samples.npz" 2>&1 | grep -v -i warp \
+      | tee "$out/sample_$1.log" | tail -n 20
+    ;;
+  results) results_analytic "$1" "${2:-gmm,sparse_gmm,planar2,planar7_noprior,planar7}" ;;
+  sweeps) results_analytic "$1" "${2:-gmm40,entropy_speed,inner_iters,beta,fresh_inner}" ;;
+  tf32)
+    for p in default highest; do
+      echo "== jax_default_matmul_precision=$p"
+      JAX_DEFAULT_MATMUL_PRECISION=$p timeout $(($1 / 2)) python3 -m benchmarks.sweep 2>&1 \
+        | grep -v '^[IWE][0-9]' | tee "$out/sweep_$p.log" | tail -n 12
+    done ;;
+esac
