@@ -60,3 +60,5 @@ def test_closure_follows_markers_and_extras():
     assert lock.closure([Requirement("a")], graph) == {"a", "b"}
     assert lock.closure([Requirement("a[x]")], graph) == {"a", "b", "d", "e"}
     assert lock.closure([Requirement("a[x]")], graph, stop={"d"}) == {"a", "b"}
+    # a name met again with an extra is followed again (pop order: "a" first, then "a[x]")
+    assert lock.closure([Requirement("a[x]"), Requirement("a")], graph) == {"a", "b", "d", "e"}

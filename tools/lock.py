@@ -63,7 +63,8 @@ _HEADERS = {
     "carried": f"""\
 # The packages the GPU recipe carries as wheels to the GPU machine (Python {GPU_PYTHON}), at the
 # versions of lock-py{CI_PYTHON}.txt: the project's dependency closure less what the machine's
-# image provides ({', '.join(GPU_IMAGE)}, with their dependencies).
+# image provides ({', '.join(GPU_IMAGE)}
+# and their direct dependencies).
 # benchmarks/gpu.sh wheels downloads them; tests/test_lock.py checks them there.
 # Written by python3 tools/lock.py refresh (from lock-py{CI_PYTHON}.txt).
 """,
@@ -116,18 +117,25 @@ def closure(roots, graph, environment=None, stop=frozenset()) -> set[str]:
     asked for.
     """
     env = {**default_environment(), **(environment or {})}
-    seen: set[str] = set()
+    seen: dict[str, set[str]] = {}  # name -> the extras followed so far
     todo = list(roots)
     while todo:
         req = todo.pop()
         name = canonicalize_name(req.name)
-        if name in seen or name in stop:
+        if name in stop or (name in seen and req.extras <= seen[name]):
             continue
-        seen.add(name)
+        extras = seen.setdefault(name, set())
+        new = ({""} | req.extras) - extras
+        extras |= new
         for child in map(Requirement, graph.get(name) or ()):
-            if child.marker is None or any(child.marker.evaluate({**env, "extra": e}) for e in {""} | req.extras):
+            if _wanted(child, env, new):
                 todo.append(child)
-    return seen
+    return set(seen)
+
+
+def _wanted(req: Requirement, env: dict, extras) -> bool:
+    """Whether ``req`` applies in ``env`` for one of ``extras`` ("" for none)."""
+    return req.marker is None or any(req.marker.evaluate({**env, "extra": e}) for e in extras)
 
 
 def installed_graph():
@@ -149,9 +157,9 @@ def carried(pins: dict[str, str], graph) -> dict[str, str]:
     """
     env = {"python_version": GPU_PYTHON, "python_full_version": GPU_PYTHON + ".0"}
     image = {canonicalize_name(n) for n in GPU_IMAGE}
-    provided = {canonicalize_name(Requirement(r).name) for n in image for r in graph.get(n) or ()
-                if Requirement(r).marker is None or Requirement(r).marker.evaluate({**default_environment(), **env,
-                                                                                     "extra": ""})}
+    full_env = {**default_environment(), **env}
+    provided = {canonicalize_name(r.name) for n in image for r in map(Requirement, graph.get(n) or ())
+                if _wanted(r, full_env, {""})}
     return {n: pins[n] for n in closure(project_requirements(), graph, env, stop=image | provided)}
 
 
