@@ -82,6 +82,8 @@ cfg, built, state = load_run("models/grasp3", "mujoco")
 assert cfg.target == "grasp3"
 print("ok")
 """
-    env = {**os.environ, "PYTHONPATH": str(site), "JAX_PLATFORMS": "cpu"}
+    # the wheel first; what PYTHONPATH held (e.g. the GPU recipe's carried wheels) after it, less the tree
+    kept = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and os.path.abspath(p) != ROOT]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site)] + kept), "JAX_PLATFORMS": "cpu"}
     run = subprocess.run([sys.executable, "-c", script, str(site)], cwd=cwd, env=env, capture_output=True, text=True)
     assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-3000:]
