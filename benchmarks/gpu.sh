@@ -7,8 +7,8 @@
 # On the device machine, from the repo root with .whl/ beside it: every job below first installs
 # .whl/ into $FLOWPS_SITE (default /tmp/site; once per set of wheels) and puts it and the repo on
 # PYTHONPATH; without .whl/ the environment is taken as it is. Logs go to $OUT (or ./gpu_out).
-#   bash benchmarks/gpu.sh tests [PYTEST ARGS]       # the lock check, then the tests that need no display
-#                                                    #   (default: -k "not render and not wheel")
+#   bash benchmarks/gpu.sh tests [PYTEST ARGS]       # the lock check, then pytest (default: the tests that
+#                                                    #   need no display: tests -k "not render and not wheel")
 #   bash benchmarks/gpu.sh session                   # grasp3 training, flows.py --quick, sweep.py
 #   bash benchmarks/gpu.sh train7 SECONDS            # grasp7 training (gpu_runs/grasp7b's settings)
 #   bash benchmarks/gpu.sh train3 SECONDS            # grasp3 training (current physics)
@@ -86,9 +86,9 @@ results_analytic() {
 
 case $phase in
   tests)
-    [ $# -gt 0 ] || set -- -k "not render and not wheel"
+    [ $# -gt 0 ] || set -- tests -k "not render and not wheel"
     python3 tools/lock.py check -v | tee "$out/lock_check.txt"
-    python3 -m pytest -q tests "$@" 2>&1 | tee "$out/tests.log" | grep -v -i warp | tail -n 40
+    python3 -m pytest -q "$@" 2>&1 | tee "$out/tests.log" | grep -v -i warp | tail -n 40
     exit "${PIPESTATUS[0]}"
     ;;
   session)
