@@ -87,3 +87,14 @@ print("ok")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site)] + kept), "JAX_PLATFORMS": "cpu"}
     run = subprocess.run([sys.executable, "-c", script, str(site)], cwd=cwd, env=env, capture_output=True, text=True)
     assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-3000:]
+
+
+def test_sample_reads_models_name_from_the_package_only_when_the_cwd_has_none(tmp_path, monkeypatch):
+    from envs.grasp_model import MODELS_DIR
+    from experiments.sample import _shipped
+
+    monkeypatch.chdir(tmp_path)
+    assert _shipped("models/grasp3") == os.path.join(MODELS_DIR, "grasp3")
+    assert _shipped("models/nope") == "models/nope" and _shipped("runs/grasp3") == "runs/grasp3"
+    (tmp_path / "models" / "grasp3").mkdir(parents=True)
+    assert _shipped("models/grasp3") == "models/grasp3"
