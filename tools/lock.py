@@ -142,8 +142,8 @@ def installed_graph():
     """({canonical name: version}, {canonical name: requirement strings}) of what is importable."""
     versions, graph = {}, {}
     for dist in md.distributions():
-        name = canonicalize_name(dist.metadata["Name"])
-        if name not in versions:  # the first on sys.path wins, as for imports
+        name = canonicalize_name(dist.metadata["Name"] or "")
+        if name and name not in versions:  # the first on sys.path wins, as for imports
             versions[name], graph[name] = dist.version, dist.requires or []
     return versions, graph
 
