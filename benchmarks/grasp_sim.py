@@ -35,29 +35,57 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 _T62 = dict(close_time=0.1, lift_time=0.1, hold_time=0.05)
 _IT4 = dict(iterations=4, ls_iterations=4)
 _LEAN = dict(use_stud_pairs=False, finger_condim_floor=1)
+#: The earlier default ("soft40"): 40 steps of 5 ms, pyramidal cones, Newton 8/4, contact
+#: time constant 2 dt = 10 ms, impedance 0.9..0.95, fingers closing at 0.4 m/s, studs simulated.
+_SOFT40 = dict(timestep=0.005, cone="pyramidal", iterations=8, ls_iterations=4,
+               contact_timeconst=0.0, contact_solimp=(0.9, 0.95, 0.001), finger_damping=5.0,
+               close_time=0.09, use_stud_pairs=True)
+#: Stiff contacts: 4 ms steps, contact time constant 8 ms, impedance 0.95..0.99, fingers
+#: closing at 0.2 m/s (damping 10 N s/m) for 0.17 s: 70 steps.
+_STIFF = dict(timestep=0.004, contact_timeconst=0.008, contact_solimp=(0.95, 0.99, 0.001),
+              finger_damping=10.0, close_time=0.17)
+
+
+def _stiff(cone, iterations, ls_iterations, studs, condim_floor=3):
+    return dict(_STIFF, cone=cone, iterations=iterations, ls_iterations=ls_iterations,
+                use_stud_pairs=studs, finger_condim_floor=condim_floor)
+
 
 #: The physics configurations compared (GraspConfig overrides); docs/grasp.md and
 #: benchmarks/grasp_sim.md record what each one measured.
 PRESETS = {
+    # GraspConfig(): stiff contacts, elliptic cones, Newton 4 / line search 2, no stud pairs
     "default": {},
-    # the first and second defaults (stiff contacts; implicit joint damping, finger kp 4000)
-    "v1_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, implicit_damping=True,
-                       finger_kp=4000.0, contact_solimp=(0.95, 0.99, 0.001), **_T62),
-    "v2_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, implicit_damping=True,
-                       finger_kp=4000.0, **_T62),
-    # the third default: 62 steps of 4 ms, 8 line-search steps (explicit damping, kp 2000)
-    "v3_dt4_it8": dict(timestep=0.004, iterations=8, ls_iterations=8, **_T62),
-    "dt4_it4": dict(timestep=0.004, **_IT4, **_T62),
-    "dt4_it6": dict(timestep=0.004, iterations=6, ls_iterations=6, **_T62),
-    # 40 steps of 5 ms (the default timeline) with other solver settings / contact sets
-    "it8_ls8": dict(iterations=8, ls_iterations=8),
-    "it6_ls4": dict(iterations=6, ls_iterations=4),
-    "it4_ls4": _IT4,
-    "lean": _LEAN,
-    "fast": {**_IT4, **_LEAN},
-    "elliptic": dict(cone="elliptic"),
-    "tf32": dict(matmul_precision="default"),
-    "cg": dict(solver="cg"),
+    "stiff_elliptic_nostuds_ls2": _stiff("elliptic", 4, 2, False),
+    "stiff_elliptic_nostuds": _stiff("elliptic", 4, 4, False),
+    "stiff_elliptic": _stiff("elliptic", 8, 4, True),
+    "stiff_elliptic_it4": _stiff("elliptic", 4, 4, True),
+    "stiff_elliptic_it4_ls2": _stiff("elliptic", 4, 2, True),
+    "stiff_elliptic_it2": _stiff("elliptic", 2, 4, True),
+    "stiff_pyramidal": _stiff("pyramidal", 8, 4, True),
+    # the fastest: pyramidal cones, no stud pairs, frictionless finger-floor contacts
+    # (MJX has no condim-1 contact with elliptic cones)
+    "stiff_pyramidal_lean": _stiff("pyramidal", 4, 4, False, 1),
+    "stiff_pyramidal_lean_ls2": _stiff("pyramidal", 4, 2, False, 1),
+    # the earlier default and its variants
+    "soft40": _SOFT40,
+    # the first three defaults (62 steps of 4 ms; implicit joint damping, finger kp 4000)
+    "v1_dt4_it8": dict(_SOFT40, timestep=0.004, iterations=8, ls_iterations=8,
+                       implicit_damping=True, finger_kp=4000.0,
+                       contact_solimp=(0.95, 0.99, 0.001), **_T62),
+    "v2_dt4_it8": dict(_SOFT40, timestep=0.004, iterations=8, ls_iterations=8,
+                       implicit_damping=True, finger_kp=4000.0, **_T62),
+    "v3_dt4_it8": dict(_SOFT40, timestep=0.004, iterations=8, ls_iterations=8, **_T62),
+    "dt4_it4": dict(_SOFT40, timestep=0.004, **_IT4, **_T62),
+    "dt4_it6": dict(_SOFT40, timestep=0.004, iterations=6, ls_iterations=6, **_T62),
+    "it8_ls8": dict(_SOFT40, iterations=8, ls_iterations=8),
+    "it6_ls4": dict(_SOFT40, iterations=6, ls_iterations=4),
+    "it4_ls4": dict(_SOFT40, **_IT4),
+    "lean": dict(_SOFT40, **_LEAN),
+    "fast": dict(_SOFT40, **_IT4, **_LEAN),
+    "elliptic": dict(_SOFT40, cone="elliptic"),
+    "tf32": dict(_SOFT40, matmul_precision="default"),
+    "cg": dict(_SOFT40, solver="cg"),
 }
 
 

@@ -120,25 +120,25 @@ class GraspConfig:
       products; "default": the backend's choice, TF32 on recent NVIDIA GPUs).
     """
 
-    timestep: float = 0.005
+    timestep: float = 0.004
     integrator: str = "euler"
     implicit_damping: bool = False
-    cone: str = "pyramidal"
+    cone: str = "elliptic"
     solver: str = "newton"
-    iterations: int = 8
-    ls_iterations: int = 4
-    contact_timeconst: float = 0.0
+    iterations: int = 4
+    ls_iterations: int = 2
+    contact_timeconst: float = 0.008
     contact_dampratio: float = 1.0
-    contact_solimp: tuple = (0.9, 0.95, 0.001)
+    contact_solimp: tuple = (0.95, 0.99, 0.001)
     pad_friction: float = 1.0
     floor_friction: float = 0.5
     finger_condim_floor: int = 3
-    use_stud_pairs: bool = True
+    use_stud_pairs: bool = False
     finger_force: float = 2.0
     finger_kp: float = 2000.0
-    finger_damping: float = 5.0
+    finger_damping: float = 10.0
     mount_bandwidth: float = 100.0
-    close_time: float = 0.09
+    close_time: float = 0.17
     lift_time: float = 0.08
     hold_time: float = 0.03
     lift_height: float = 0.1
@@ -266,6 +266,13 @@ def _configure_spec(spec: mujoco.MjSpec, config: GraspConfig, servo: tuple | Non
         opt.disableflags &= ~eulerdamp
     timeconst = config.contact_timeconst or 2 * config.timestep
     solimp = list(config.contact_solimp) + [0.5, 2.0]
+    names = {pair.name for pair in spec.pairs}
+    if config.use_stud_pairs:  # the scene file leaves them out (the default)
+        for side in ("left", "right"):
+            if f"{side}_studs" not in names:
+                pair = spec.add_pair()
+                pair.name, pair.geomname1, pair.geomname2 = (f"{side}_studs", f"finger_{side}",
+                                                             "brick_studs")
     for pair in spec.pairs:
         pair.solref = [timeconst, config.contact_dampratio]
         pair.solimp = solimp
@@ -278,6 +285,7 @@ def _configure_spec(spec: mujoco.MjSpec, config: GraspConfig, servo: tuple | Non
         for pair in list(spec.pairs):
             if pair.name in ("left_studs", "right_studs"):
                 spec.delete(pair)
+        # the stud envelope still belongs to the start and end tests (check model)
     grip = spec.actuator("gripper")
     grip.gainprm[0] = config.finger_kp
     grip.biasprm[1] = -config.finger_kp

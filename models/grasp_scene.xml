@@ -6,9 +6,10 @@
   * Brick: a lego 2x4 brick, body 31.8 x 15.8 x 9.6 mm, 8 studs of 4.8 mm diameter and 1.7 mm
     height, 2.3 g.  Its body frame sits at the centre of the body box, so the centre of its
     bottom face is (0.6, 0, 0) when the body is at (0.6, 0, 0.0048); long side along world x.
-    Colliders: the body box and one box enveloping the eight studs (the MJX JAX backend has no
+    Colliders: the body box, and one box enveloping the eight studs (the MJX JAX backend has no
     cylinder-box collision; a flat pad touches a row of studs on their common tangent plane,
-    which is the envelope's face).  The eight cylinders are visual only.
+    which is the envelope's face) that only the check model and the use_stud_pairs option
+    collide.  The eight cylinders are visual only.
   * Hand: one body carrying the virtual mount, 3 slide joints (world x, y, z) then 3 hinges
     (z, y', x'': intrinsic z-y'-x'' = extrinsic x-y-z, R = Rz(yaw) Ry(pitch) Rx(roll)).  Its
     origin is the tool centre point (TCP), midway between the two finger pads; the pads are the
@@ -20,16 +21,29 @@
     saturates at forcerange.
   * Mount actuators: stiff position servos whose control carries velocity and acceleration
     feedforward (envs/grasp_model.py computes it), with joint damping as the servo's D term.
-  * Contacts: every geom has contype = conaffinity = 0; only the explicit pairs below collide.
-    The palm and the tray walls are visual in the simulation; envs/grasp_model.py adds the
-    palm pairs to a separate check model used for the start-penetration and end-contact tests.
-  The physics options and gains here are the defaults of envs.grasp.GraspConfig; the builder
-  overwrites them from the config, so a config change never needs an edit of this file.
+  * Contacts: every geom has contype = conaffinity = 0; only the explicit pairs below collide
+    (fingers with the brick's body and with the floor, the brick with the floor).  The palm,
+    the stud envelope and the tray walls do not collide in the simulation; envs/grasp_model.py
+    adds the palm and stud-envelope pairs to a separate check model used for the
+    start-penetration and end-contact tests only (so a pad above the brick's body closes
+    through the studs: they are not simulated).
+  Every physics setting of the default configuration (envs.grasp.GraspConfig()) is written in
+  this file: 4 ms steps, semi-implicit Euler with explicit joint damping (eulerdamp off),
+  elliptic friction cones, Newton with 4 iterations and 2 line-search steps; contact solref
+  (0.008 s, 1) and solimp (0.95, 0.99, 0.001); finger damping 10 N s/m (closing speed 0.2 m/s).
+  What the builder (envs/grasp_model.py, build_models) changes: for the default config, only
+  the mount servo gains, which it recomputes from the mass matrix (kp = M w^2, damping
+  kv = 2 w M, w = 100 rad/s; the values below are those results rounded to 4 digits); for any
+  other GraspConfig, the fields it names (options, pair solref/solimp/friction/condim, the
+  finger-stud pairs when use_stud_pairs is set, gripper gains and finger damping).
+  tests/test_grasp.py checks that this file compiles to the default model.
 -->
 <mujoco model="grasp_scene">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" integrator="Euler" cone="pyramidal" solver="Newton"
-          iterations="8" ls_iterations="4" gravity="0 0 -9.81"/>
+  <option timestep="0.004" integrator="Euler" cone="elliptic" solver="Newton"
+          iterations="4" ls_iterations="2" gravity="0 0 -9.81">
+    <flag eulerdamp="disable"/>
+  </option>
 
   <visual>
     <global offwidth="640" offheight="480"/>
@@ -79,23 +93,23 @@
       <joint name="mount_x" type="slide" axis="1 0 0" damping="248" armature="1"/>
       <joint name="mount_y" type="slide" axis="0 1 0" damping="248" armature="1"/>
       <joint name="mount_z" type="slide" axis="0 0 1" damping="248" armature="1"/>
-      <joint name="mount_yaw" type="hinge" axis="0 0 1" damping="2.1" armature="0.01"/>
-      <joint name="mount_pitch" type="hinge" axis="0 1 0" damping="2.1" armature="0.01"/>
-      <joint name="mount_roll" type="hinge" axis="1 0 0" damping="2.1" armature="0.01"/>
+      <joint name="mount_yaw" type="hinge" axis="0 0 1" damping="2.053" armature="0.01"/>
+      <joint name="mount_pitch" type="hinge" axis="0 1 0" damping="2.094" armature="0.01"/>
+      <joint name="mount_roll" type="hinge" axis="1 0 0" damping="2.137" armature="0.01"/>
       <inertial pos="0 0 0.046" mass="0.2" diaginertia="1.7e-4 3e-5 1.9e-4"/>
       <geom name="palm" class="collider" type="box" size="0.02 0.05 0.008" pos="0 0 0.046"/>
       <geom name="palm_visual" class="visual" type="box" size="0.02 0.05 0.008" pos="0 0 0.046" material="hand"/>
       <site name="tcp" pos="0 0 0" size="0.002" rgba="1 1 0 1" group="2"/>
 
       <body name="finger_left" gravcomp="1">
-        <joint name="finger_left" type="slide" axis="0 1 0" range="0 0.04" damping="5" armature="0.03"/>
+        <joint name="finger_left" type="slide" axis="0 1 0" range="0 0.04" damping="10" armature="0.03"/>
         <inertial pos="0 0.003 0.0155" mass="0.02" diaginertia="3.4e-6 3.8e-6 4.3e-7"/>
         <geom name="finger_left" class="collider" type="box" size="0.008 0.003 0.0225" pos="0 0.003 0.0155"/>
         <geom class="visual" type="box" size="0.008 0.003 0.0225" pos="0 0.003 0.0155" material="hand"/>
         <geom class="visual" type="box" size="0.008 0.0005 0.007" pos="0 0.0005 0" material="pad"/>
       </body>
       <body name="finger_right" gravcomp="1">
-        <joint name="finger_right" type="slide" axis="0 -1 0" range="0 0.04" damping="5" armature="0.03"/>
+        <joint name="finger_right" type="slide" axis="0 -1 0" range="0 0.04" damping="10" armature="0.03"/>
         <inertial pos="0 -0.003 0.0155" mass="0.02" diaginertia="3.4e-6 3.8e-6 4.3e-7"/>
         <geom name="finger_right" class="collider" type="box" size="0.008 0.003 0.0225" pos="0 -0.003 0.0155"/>
         <geom class="visual" type="box" size="0.008 0.003 0.0225" pos="0 -0.003 0.0155" material="hand"/>
@@ -133,22 +147,28 @@
   </equality>
 
   <contact>
-    <pair name="left_brick" geom1="finger_left" geom2="brick_body"/>
-    <pair name="right_brick" geom1="finger_right" geom2="brick_body"/>
-    <pair name="left_studs" geom1="finger_left" geom2="brick_studs"/>
-    <pair name="right_studs" geom1="finger_right" geom2="brick_studs"/>
-    <pair name="brick_floor" geom1="floor" geom2="brick_body"/>
-    <pair name="left_floor" geom1="floor" geom2="finger_left"/>
-    <pair name="right_floor" geom1="floor" geom2="finger_right"/>
+    <!-- solref: time constant 8 ms (2 steps), critically damped; solimp: impedance 0.95 at
+         the surface rising to 0.99 at 1 mm depth; friction: sliding, sliding, torsional,
+         rolling x2 (pads 1.0, floor 0.5); condim 3 (elliptic cone) -->
+    <pair name="left_brick" geom1="finger_left" geom2="brick_body" condim="3"
+          friction="1 1 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
+    <pair name="right_brick" geom1="finger_right" geom2="brick_body" condim="3"
+          friction="1 1 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
+    <pair name="brick_floor" geom1="floor" geom2="brick_body" condim="3"
+          friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
+    <pair name="left_floor" geom1="floor" geom2="finger_left" condim="3"
+          friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
+    <pair name="right_floor" geom1="floor" geom2="finger_right" condim="3"
+          friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
   </contact>
 
   <actuator>
     <position name="mount_x" joint="mount_x" kp="12400"/>
     <position name="mount_y" joint="mount_y" kp="12400"/>
     <position name="mount_z" joint="mount_z" kp="12400"/>
-    <position name="mount_yaw" joint="mount_yaw" kp="105"/>
-    <position name="mount_pitch" joint="mount_pitch" kp="105"/>
-    <position name="mount_roll" joint="mount_roll" kp="105"/>
+    <position name="mount_yaw" joint="mount_yaw" kp="102.6"/>
+    <position name="mount_pitch" joint="mount_pitch" kp="104.7"/>
+    <position name="mount_roll" joint="mount_roll" kp="106.8"/>
     <position name="gripper" tendon="opening" kp="2000" forcelimited="true" forcerange="-2 2"
               ctrlrange="0 0.08"/>
   </actuator>

@@ -1,0 +1,279 @@
+"""Grasp physics yardsticks per preset: penetration, step robustness, MJX agreement, speed.
+
+For each physics preset (``benchmarks/grasp_sim.py``'s ``PRESETS``) on near-brick attempts
+drawn from several distributions (``DISTRIBUTIONS``; only attempts that start free of
+penetration, the others fail trivially in every configuration):
+
+  * penetration (plain MuJoCo, every step of every attempt): the pad-brick depth
+    max(0, -distance) of each finger against the brick (body or studs), from the closed-form
+    box distances of ``envs/grasp_geometry.py`` (exact for penetration) on the simulated qpos.
+    "held" = the steps at which the brick's centre is more than 5 mm above its rest height and
+    both pads are within ``contact_tol`` of it; reported: the median over held (attempt, step,
+    pad) samples, the median over held attempts of their deepest held step, and the deepest
+    pad-brick penetration of any attempt at any step (held or not);
+  * step robustness (plain MuJoCo): the share of success verdicts unchanged when the timestep
+    is divided by 4 (same durations, same contact time constant in seconds, 4x the steps);
+  * MJX agreement (``--mjx``): the share of equal success verdicts of MJX (float32) and plain
+    MuJoCo (float64), the MJX batch fixed at ``--chunk``;
+  * speed (``--mjx`` with ``--time_batch``): MJX attempts/s of the whole reward call at that
+    batch against plain MuJoCo's ``mujoco.rollout`` stepping on all host threads, same actions.
+
+Usage:
+  python benchmarks/grasp_physics.py --presets=default,stiff --attempts=500          # CPU
+  python benchmarks/grasp_physics.py --presets=default --attempts=2000 --mjx \
+      --time_batch=2000 --json=physics.jsonl                                            # GPU
+The markdown table is printed last; ``--json`` appends one JSON line per preset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+#: Rise of the brick's centre (m) above which a step counts as "held" (off the floor).
+HELD_RISE = 0.005
+#: Half the fingers' thickness (6 mm): the deepest pad-brick penetration allowed anywhere.
+HALF_FINGER = 0.003
+
+
+def _ball(rng, n, radius):
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return radius * rng.uniform(size=(n, 1)) ** (1 / 3) * d
+
+
+def _disc(rng, n, radius):
+    angle = rng.uniform(-np.pi, np.pi, n)
+    r = radius * np.sqrt(rng.uniform(size=n))
+    return np.stack([r * np.cos(angle), r * np.sin(angle)], axis=1)
+
+
+def _actions(pos, roll, pitch, yaw, gap):
+    return np.concatenate([pos, np.stack([roll, pitch, yaw, gap], axis=1)],
+                          axis=1).astype(np.float32)
+
+
+def dist_bench(rng, n):
+    """grasp_sim.py's set: TCP in the 1 cm ball, roll and pitch within 0.3 rad, any yaw/gap."""
+    from envs import grasp_model as gm
+
+    return gm.near_brick_actions(rng, n)
+
+
+def dist_upright(rng, n):
+    """Upright hand, TCP within 15 mm of the centre in x-y, height 7..30 mm, gap 0..40 mm."""
+    from envs import grasp_model as gm
+
+    xy = gm.BRICK_CENTRE[:2] + _disc(rng, n, 0.015)
+    pos = np.concatenate([xy, rng.uniform(0.007, 0.03, (n, 1))], axis=1)
+    zero = np.zeros(n)
+    return _actions(pos, zero, zero, rng.uniform(-np.pi, np.pi, n), rng.uniform(0, 0.04, n))
+
+
+def dist_tilted(rng, n):
+    """TCP in the 15 mm ball around (centre + 12 mm up), roll and pitch within 0.6 rad."""
+    from envs import grasp_model as gm
+
+    pos = gm.BRICK_CENTRE + np.array([0, 0, 0.012]) + _ball(rng, n, 0.015)
+    return _actions(pos, rng.uniform(-0.6, 0.6, n), rng.uniform(-0.6, 0.6, n),
+                    rng.uniform(-np.pi, np.pi, n), rng.uniform(0, 0.08, n))
+
+
+def dist_grasp3(rng, n):
+    """grasp3's fixed pose (pz 9 mm, upright, gap 5 mm), TCP within 15 mm in x-y, any yaw."""
+    from envs import grasp_model as gm
+
+    x3 = np.concatenate([gm.BRICK_CENTRE[:2] + _disc(rng, n, 0.015),
+                         rng.uniform(-np.pi, np.pi, (n, 1))], axis=1).astype(np.float32)
+    return gm.expand_grasp3_np(x3)
+
+
+DISTRIBUTIONS = {"bench": dist_bench, "upright": dist_upright, "tilted": dist_tilted,
+                 "grasp3": dist_grasp3}
+
+
+def free_actions(runner, dist, n, seed):
+    """n actions of ``dist`` that start free of penetration (rejection sampling)."""
+    rng = np.random.default_rng(seed)
+    out, have = [], 0
+    while have < n:
+        x = DISTRIBUTIONS[dist](rng, 4 * n)
+        x = x[~runner.prepare(x)[2]]
+        out.append(x)
+        have += len(x)
+    return np.concatenate(out)[:n]
+
+
+def trajectories(runner, x):
+    """Plain MuJoCo: (outcomes of ``runner(x)``, qpos of every step (N, T, nq))."""
+    x_safe, finite_in, pen, state0, ctrl = runner.prepare(x)
+    states, _ = runner.pool.rollout(runner.sim, runner.datas, state0, ctrl)
+    nq = runner.sim.nq
+    outcomes = runner.outcomes(x_safe, finite_in, pen, states[:, -1])
+    return outcomes, states[:, :, 1:1 + nq]
+
+
+def penetration(qpos, runner):
+    """Pad-brick penetration statistics (m) of trajectories qpos (N, T, nq)."""
+    from envs import grasp_geometry as gg
+
+    n, t, nq = qpos.shape
+    geo = gg.scene_geometry(runner.models.sim)
+    flat = qpos.reshape(n * t, nq)
+    ok = np.all(np.isfinite(flat), axis=1)
+    dist = np.full((n * t, 3, 3), np.inf)
+    dist[ok] = gg.check_distances(flat[ok], geo)
+    pad = np.min(dist[:, :2, :2], axis=-1).reshape(n, t, 2)  # fingers x (body, studs)
+    depth = np.maximum(0.0, -pad)
+    rise = qpos[:, :, 10] - runner.models.brick_qpos[2]
+    held = (rise > HELD_RISE) & np.all(pad < runner.config.contact_tol, axis=-1)
+    held_depth = depth[held]  # (samples, 2)
+    per_attempt = np.where(held[..., None], depth, 0.0).max(axis=(1, 2))[held.any(axis=1)]
+    return {"pen_held_median_mm": 1e3 * float(np.median(held_depth)) if held_depth.size else 0.0,
+            "pen_held_peak_median_mm": 1e3 * float(np.median(per_attempt))
+            if per_attempt.size else 0.0,
+            "pen_held_p99_mm": 1e3 * float(np.quantile(held_depth, 0.99))
+            if held_depth.size else 0.0,
+            "pen_max_mm": 1e3 * float(np.max(depth)),
+            "pen_over_half_finger": int(np.sum(depth.max(axis=(1, 2)) > HALF_FINGER)),
+            "held_attempts": int(held.any(axis=1).sum())}
+
+
+def fine_config(config, divide: int = 4):
+    """The same physics with the timestep divided by ``divide`` (contact time constant kept)."""
+    timeconst = config.contact_timeconst or 2 * config.timestep
+    return dataclasses.replace(config, timestep=config.timestep / divide,
+                               contact_timeconst=timeconst)
+
+
+def measure_preset(preset, overrides, args, threads):
+    from envs import grasp
+    from envs.grasp_reference import ReferenceRunner
+
+    config = dataclasses.replace(grasp.GraspConfig(), **overrides)
+    record = {"preset": preset, "steps": config.num_steps, "attempts": args.attempts}
+    rollout = grasp.make_rollout(config) if args.mjx else None
+    with ReferenceRunner(config, threads) as runner, \
+            ReferenceRunner(fine_config(config), threads) as fine:
+        pooled = {"pen": [], "robust": [], "agree": [], "success": []}
+        qpos_all = []
+        for i, dist in enumerate(args.dists.split(",")):
+            x = free_actions(runner, dist, args.attempts, seed=100 + i)
+            (_, success, info), qpos = trajectories(runner, x)
+            qpos_all.append(qpos)
+            _, success_fine, _ = fine(x)
+            robust = success == success_fine
+            record[f"{dist}_success"] = float(success.mean())
+            record[f"{dist}_robust"] = float(robust.mean())
+            pooled["robust"].append(robust)
+            pooled["success"].append(success)
+            if rollout is not None:
+                start = time.perf_counter()
+                agree = _mjx_success(rollout, x, args.chunk) == success
+                record.setdefault("compile_s", time.perf_counter() - start)  # first call
+                record[f"{dist}_agree"] = float(agree.mean())
+                pooled["agree"].append(agree)
+        record.update(penetration(np.concatenate(qpos_all), runner))
+        record["robust"] = float(np.concatenate(pooled["robust"]).mean())
+        record["success"] = float(np.concatenate(pooled["success"]).mean())
+        if pooled["agree"]:
+            record["agree"] = float(np.concatenate(pooled["agree"]).mean())
+        if rollout is not None and args.time_batch:
+            record.update(_speed(rollout, runner, x, args.time_batch, args.repeats))
+    return record
+
+
+def _mjx_success(rollout, x, chunk):
+    import jax
+
+    pad = (-len(x)) % chunk
+    xp = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
+    return np.concatenate([np.asarray(jax.block_until_ready(rollout(xp[i:i + chunk]))[1])
+                           for i in range(0, len(xp), chunk)])[:len(x)]
+
+
+def _speed(rollout, runner, x, batch, repeats):
+    import jax
+
+    x = np.resize(x, (batch, 7))
+    jax.block_until_ready(rollout(x))  # compiled already when batch == the agreement chunk
+    mjx_t, mj_t = [], []
+    _, _, _, state0, ctrl = runner.prepare(x)
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(rollout(x))
+        mjx_t.append(time.perf_counter() - start)
+        runner.simulate(state0, ctrl)
+        mj_t.append(runner.last_rollout_seconds)
+    mjx_s, mj_s = float(np.median(mjx_t)), float(np.median(mj_t))
+    return {"batch": batch, "mjx_attempts_s": batch / mjx_s,
+            "mujoco_attempts_s": batch / mj_s, "ratio": mj_s / mjx_s}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--presets", default="default")
+    parser.add_argument("--dists", default=",".join(DISTRIBUTIONS))
+    parser.add_argument("--attempts", type=int, default=500,
+                        help="free-start attempts per distribution")
+    parser.add_argument("--mjx", action="store_true", help="also MJX agreement (and speed)")
+    parser.add_argument("--chunk", type=int, default=500, help="MJX batch of the agreement")
+    parser.add_argument("--time_batch", type=int, default=0, help="MJX/MuJoCo timing batch")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=0, help="plain MuJoCo threads (0: all)")
+    parser.add_argument("--json", default="")
+    args = parser.parse_args(argv)
+
+    from benchmarks.grasp_sim import PRESETS
+
+    presets = [p for p in args.presets.split(",") if p]
+    unknown = [p for p in presets if p not in PRESETS]
+    if unknown:
+        parser.error(f"unknown presets {unknown}; known: {sorted(PRESETS)}")
+    bad = [d for d in args.dists.split(",") if d not in DISTRIBUTIONS]
+    if bad:
+        parser.error(f"unknown distributions {bad}; known: {sorted(DISTRIBUTIONS)}")
+    threads = args.threads or os.cpu_count() or 1
+    device = "cpu"
+    if args.mjx:
+        import jax
+
+        dev = jax.devices()[0]
+        device = f"{dev.platform}:{getattr(dev, 'device_kind', dev.platform)}"
+    print(f"# device {device}; plain MuJoCo on {threads} threads", flush=True)
+    rows = []
+    for preset in presets:
+        start = time.perf_counter()
+        record = measure_preset(preset, PRESETS[preset], args, threads)
+        record.update(device=device, threads=threads, wall_s=time.perf_counter() - start)
+        rows.append(record)
+        print(json.dumps(record), flush=True)
+        if args.json:
+            with open(args.json, "a") as f:
+                f.write(json.dumps(record) + "\n")
+    print()
+    print("| preset | steps | success | pen. held median mm | held peak median mm | "
+          "pen. max mm | > 3 mm | verdicts kept at dt/4 | MJX agree | MJX att/s | "
+          "MuJoCo att/s | MJX/MuJoCo |")
+    print("|---" * 12 + "|")
+    for r in rows:
+        agree = f"{r['agree']:.3f}" if "agree" in r else ""
+        speed = (f"{r['mjx_attempts_s']:,.0f} | {r['mujoco_attempts_s']:,.0f} | {r['ratio']:.2f}"
+                 if "mjx_attempts_s" in r else " | | ")
+        print(f"| {r['preset']} | {r['steps']} | {r['success']:.3f} | "
+              f"{r['pen_held_median_mm']:.2f} | {r['pen_held_peak_median_mm']:.2f} | "
+              f"{r['pen_max_mm']:.2f} | {r['pen_over_half_finger']} | {r['robust']:.3f} | "
+              f"{agree} | {speed} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
