@@ -1,0 +1,98 @@
+"""Properties of the default grasp physics, in plain MuJoCo on the CPU (seconds).
+
+On a small fixed set of near-brick attempts that start free (32 of benchmarks/grasp_physics.py's
+"bench" distribution, 32 of its "grasp3" one): held bricks stay out of the pads, the verdicts
+survive a quarter of the timestep, and models/grasp_scene.xml is the model that runs. The
+earlier soft-contact default (preset soft40 of benchmarks/grasp_sim.py) fails the first two
+on this set (held median 1.32 mm, 23 of 64 attempts deeper than 3 mm, deepest 6.8 mm; 55 of
+64 verdicts kept), the default passes them (0.58 mm, 1, 3.0 mm; 62 of 64).
+"""
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from envs import grasp_model as gm
+from envs import grasp_physics as gp
+from envs.grasp_reference import ReferenceRunner
+
+
+@pytest.fixture(scope="module")
+def attempts():
+    """(actions (64, 7), outcomes, qpos of every step) of the default config."""
+    with ReferenceRunner(gm.GraspConfig()) as runner:
+        x = np.concatenate([gp.free_actions(runner, "bench", 32, 7),
+                            gp.free_actions(runner, "grasp3", 32, 8)])
+        outcomes, qpos = gp.trajectories(runner, x)
+        pen = gp.pad_penetration(qpos, runner)
+    return x, outcomes, qpos, pen
+
+
+def test_held_bricks_stay_out_of_the_pads(attempts):
+    _, (_, success, _), _, pen = attempts
+    assert pen["held_attempts"] >= 30 and success.mean() > 0.4  # the set holds many grasps
+    assert pen["pen_held_median_mm"] <= 1.0
+    assert pen["pen_held_p99_mm"] <= 1.5
+    # no pad passes through the brick's face or the brick through the 6 mm finger; a kicked
+    # brick can meet a closing pad 3 mm deep (1 of these 64, 0.3% of benchmark's 2,000)
+    assert pen["pen_max_mm"] < 2 * gp.HALF_FINGER * 1e3
+    assert pen["pen_over_half_finger"] <= 2
+
+
+def test_verdicts_survive_a_quarter_timestep(attempts):
+    x, (_, success, _), _, _ = attempts
+    fine = gp.fine_config(gm.GraspConfig())
+    assert fine.num_steps == 4 * gm.GraspConfig().num_steps
+    with ReferenceRunner(fine) as runner:
+        _, success_fine, _ = runner(x)
+    assert np.mean(success == success_fine) >= 0.95
+
+
+def test_penetration_measure_sees_a_pad_inside_the_brick():
+    """pad_penetration on hand-made states: a pad 2 mm inside the brick's side, lifted."""
+    with ReferenceRunner(gm.GraspConfig(), 1) as runner:
+        x = np.array([[0.6, 0.0, 0.06, 0.0, 0.0, 0.0, 0.0]], np.float64)
+        qpos = gm.start_qpos(gm.mount_pose(x)[0], runner.models.brick_qpos)
+        qpos[:, 10] += 0.06 - gm.BRICK_CENTRE[2]  # brick centred between the pads, lifted
+        qpos[:, 6:8] = gm.BRICK_HALF_SIZE[1] - np.array([0.002, 0.0005])  # left 2, right 0.5 mm
+        pen = gp.pad_penetration(qpos[:, None, :], runner)
+    assert pen["held_attempts"] == 1
+    assert abs(pen["pen_max_mm"] - 2.0) < 1e-6
+    assert abs(pen["pen_held_median_mm"] - 1.25) < 1e-6  # median of the two pads
+
+
+def test_scene_file_is_the_default_model():
+    """models/grasp_scene.xml compiles to the model GraspConfig() runs (the mount gains to the
+    4 digits the file writes)."""
+    sim = gm.build_models(gm.GraspConfig()).sim
+    spec = mujoco.MjModel.from_xml_path(gm.SCENE_XML)
+    for name in ("timestep", "integrator", "cone", "solver", "iterations", "ls_iterations",
+                 "disableflags", "tolerance"):
+        assert getattr(sim.opt, name) == getattr(spec.opt, name), name
+    for name in ("pair_dim", "pair_geom1", "pair_geom2", "pair_solref", "pair_solimp",
+                 "pair_friction", "pair_margin", "actuator_forcerange", "dof_armature"):
+        np.testing.assert_array_equal(getattr(sim, name), getattr(spec, name), err_msg=name)
+    for name in ("actuator_gainprm", "actuator_biasprm", "dof_damping"):
+        np.testing.assert_allclose(getattr(sim, name), getattr(spec, name), rtol=5e-4,
+                                   err_msg=name)
+
+
+def test_stud_pairs_are_an_option():
+    """use_stud_pairs adds the two finger-stud pairs with the settings of the other pads."""
+    studs = gm.build_models(dataclasses.replace(gm.GraspConfig(), use_stud_pairs=True)).sim
+    plain = gm.build_models(gm.GraspConfig()).sim
+    assert studs.npair == plain.npair + 2
+    i = studs.pair("left_studs").id
+    np.testing.assert_array_equal(studs.pair_solimp[i], plain.pair_solimp[plain.pair("left_brick").id])
+    np.testing.assert_array_equal(studs.pair_friction[i],
+                                  plain.pair_friction[plain.pair("left_brick").id])
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="divide"):
+        gp.fine_config(gm.GraspConfig(), 0)
+    with ReferenceRunner(gm.GraspConfig(), 1) as runner:
+        with pytest.raises(ValueError, match="nowhere"):
+            gp.free_actions(runner, "nowhere", 4, 0)
