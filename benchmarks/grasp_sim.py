@@ -8,7 +8,7 @@ For each physics preset and batch size it reports, on the machine it runs on:
     stepping alone and of the whole reference (with its Python-side start and end tests);
   * the ratio MJX / plain MuJoCo (stepping alone: the fairer, harder yardstick);
   * agreement of the success flags of MJX and plain MuJoCo on 2,000 near-brick actions
-    (issue 7: TCP within 1 cm of the brick's centre, roll and pitch within 0.3 rad, any yaw
+    (TCP within 1 cm of the brick's centre, roll and pitch within 0.3 rad, any yaw
     and gap) and on 2,000 such actions that start free of penetration;
   * optionally PyBullet on one core, the thesis's engine (``--pybullet``; needs the ``bench``
     extra), the same scene from primitives (benchmarks/grasp_pybullet.py).

@@ -5,7 +5,7 @@ about 12x faster than MJX (benchmarks/grasp_sim.md: 832 against 66 attempts/s on
 ``make_grasp_target(name, backend="mujoco")`` swaps the MJX rollout for this one: the training
 step stays one jitted program, with the simulation leaving it through ``jax.pure_callback``
 (float64 MuJoCo on the host, results cast to float32). The outcomes are the reference's, which
-agree with MJX on 95.8% of penetration-free near-brick attempts (benchmarks/grasp_sim.md).
+agree with MJX on 97.2% of penetration-free near-brick attempts (benchmarks/grasp_sim.md).
 
 What it is not: differentiable (nothing in Algorithm 1 differentiates the reward), or a GPU
 program (on a GPU machine use the default MJX backend: the callback would serialise the

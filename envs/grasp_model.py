@@ -448,7 +448,7 @@ def expand_grasp3_np(x3, config: GraspConfig = GraspConfig(), xp=np):
 
 def near_brick_actions(rng: np.random.Generator, n: int, radius: float = 0.01,
                        tilt: float = 0.3) -> np.ndarray:
-    """Random actions near the brick (issue 7's agreement set), float32 (n, 7).
+    """Random actions near the brick (the agreement set of benchmarks/grasp_sim.py), float32 (n, 7).
 
     TCP uniform in the ball of ``radius`` around ``BRICK_CENTRE``; roll and pitch uniform in
     [-tilt, tilt]; yaw uniform in [-pi, pi]; gap uniform in [0, MAX_OPENING].
