@@ -42,6 +42,7 @@ from envs.grasp_physics import (DISTRIBUTIONS, fine_config, free_actions,  # noq
                                 pad_penetration, trajectories)
 
 def measure_preset(preset, overrides, args, threads):
+    from benchmarks.grasp_sim import mjx_success
     from envs import grasp
     from envs.grasp_reference import ReferenceRunner
 
@@ -64,7 +65,7 @@ def measure_preset(preset, overrides, args, threads):
             pooled["success"].append(success)
             if rollout is not None:
                 start = time.perf_counter()
-                agree = _mjx_success(rollout, x, args.chunk) == success
+                agree = mjx_success(rollout, x, args.chunk) == success
                 record.setdefault("compile_s", time.perf_counter() - start)  # first call
                 record[f"{dist}_agree"] = float(agree.mean())
                 pooled["agree"].append(agree)
@@ -76,15 +77,6 @@ def measure_preset(preset, overrides, args, threads):
         if rollout is not None and args.time_batch:
             record.update(_speed(rollout, runner, x, args.time_batch, args.repeats))
     return record
-
-
-def _mjx_success(rollout, x, chunk):
-    import jax
-
-    pad = (-len(x)) % chunk
-    xp = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
-    return np.concatenate([np.asarray(jax.block_until_ready(rollout(xp[i:i + chunk]))[1])
-                           for i in range(0, len(xp), chunk)])[:len(x)]
 
 
 def _speed(rollout, runner, x, batch, repeats):
@@ -119,22 +111,14 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default="")
     args = parser.parse_args(argv)
 
-    from benchmarks.grasp_sim import PRESETS
+    from benchmarks.grasp_sim import PRESETS, device_name, preset_names
 
-    presets = [p for p in args.presets.split(",") if p]
-    unknown = [p for p in presets if p not in PRESETS]
-    if unknown:
-        parser.error(f"unknown presets {unknown}; known: {sorted(PRESETS)}")
+    presets = preset_names(parser, args.presets)
     bad = [d for d in args.dists.split(",") if d not in DISTRIBUTIONS]
     if bad:
         parser.error(f"unknown distributions {bad}; known: {sorted(DISTRIBUTIONS)}")
     threads = args.threads or os.cpu_count() or 1
-    device = "cpu"
-    if args.mjx:
-        import jax
-
-        dev = jax.devices()[0]
-        device = f"{dev.platform}:{getattr(dev, 'device_kind', dev.platform)}"
+    device = device_name() if args.mjx else "cpu"
     print(f"# device {device}; plain MuJoCo on {threads} threads", flush=True)
     rows = []
     for preset in presets:

@@ -128,14 +128,36 @@ def time_reference(runner, x, repeats: int):
     return float(np.median(step_times)), float(np.median(total_times))
 
 
-def agreement(rollout, runner, x, chunk: int):
-    """Share of equal success flags, MJX vs plain MuJoCo, with the MJX batch fixed at chunk."""
+def preset_names(parser, text: str) -> list:
+    """The comma-separated preset names of ``text``; ``parser.error`` for an unknown one."""
+    presets = [p for p in text.split(",") if p]
+    unknown = [p for p in presets if p not in PRESETS]
+    if unknown:
+        parser.error(f"unknown presets {unknown}; known: {sorted(PRESETS)}")
+    return presets
+
+
+def device_name() -> str:
+    """'platform:device kind' of the default JAX device."""
+    import jax
+
+    device = jax.devices()[0]
+    return f"{device.platform}:{getattr(device, 'device_kind', device.platform)}"
+
+
+def mjx_success(rollout, x, chunk: int) -> np.ndarray:
+    """MJX success flags of x (N, 7), the batch fixed at ``chunk`` (the last one padded)."""
     import jax
 
     pad = (-len(x)) % chunk
     xp = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
-    success = np.concatenate([np.asarray(jax.block_until_ready(rollout(xp[i:i + chunk]))[1])
-                              for i in range(0, len(xp), chunk)])[:len(x)]
+    return np.concatenate([np.asarray(jax.block_until_ready(rollout(xp[i:i + chunk]))[1])
+                           for i in range(0, len(xp), chunk)])[:len(x)]
+
+
+def agreement(rollout, runner, x, chunk: int):
+    """Share of equal success flags, MJX vs plain MuJoCo, with the MJX batch fixed at chunk."""
+    success = mjx_success(rollout, x, chunk)
     _, ref_success, ref_info = runner(x)
     return {"agree": float(np.mean(success == ref_success)),
             "success_mjx": float(success.mean()), "success_mujoco": float(ref_success.mean()),
@@ -166,22 +188,18 @@ def main(argv=None) -> int:
     from envs import grasp
     from envs.grasp_reference import ReferenceRunner
 
-    presets = [p for p in args.presets.split(",") if p]
-    unknown = [p for p in presets if p not in PRESETS]
-    if unknown:
-        parser.error(f"unknown presets {unknown}; known: {sorted(PRESETS)}")
+    presets = preset_names(parser, args.presets)
     batches = [int(b) for b in args.batches.split(",") if b]
     first_only = [int(b) for b in args.first_only_batches.split(",") if b]
     threads = args.threads or os.cpu_count() or 1
-    device = jax.devices()[0]
-    device_name = f"{device.platform}:{getattr(device, 'device_kind', device.platform)}"
-    print(f"# JAX {jax.__version__} on {device_name}; plain MuJoCo on {threads} threads "
+    device = device_name()
+    print(f"# JAX {jax.__version__} on {device}; plain MuJoCo on {threads} threads "
           f"(os.cpu_count() = {os.cpu_count()})", flush=True)
     rows = []
     t_begin = time.perf_counter()
 
     def emit(record):
-        record.update(device=device_name, threads=threads)
+        record.update(device=device, threads=threads)
         rows.append(record)
         print(json.dumps(record), flush=True)
         if args.json:
@@ -262,7 +280,7 @@ def main(argv=None) -> int:
                   f"(plain MuJoCo one core {r['mujoco_one_core_attempts_s']:.1f}); success "
                   f"{r['pybullet_success']:.2f}, agreement with MuJoCo "
                   f"{r['pybullet_agree_mujoco']:.2f} on {r['batch']} free near-brick actions")
-    print(f"\n# device: {device_name}; host threads: {threads}")
+    print(f"\n# device: {device}; host threads: {threads}")
     return 0
 
 

@@ -76,14 +76,14 @@ def main(argv=None) -> int:
     parser.add_argument("--backends", default="mjx,mujoco")
     parser.add_argument("--json", default="")
     args = parser.parse_args(argv)
-    from benchmarks.grasp_sim import PRESETS
+    from benchmarks.grasp_sim import device_name, preset_names
 
-    if args.preset not in PRESETS:
-        parser.error(f"unknown preset {args.preset!r}; known: {sorted(PRESETS)}")
-    import jax
-
-    dev = jax.devices()[0]
-    device = f"{dev.platform}:{getattr(dev, 'device_kind', dev.platform)}"
+    if len(preset_names(parser, args.preset)) != 1:
+        parser.error(f"--preset takes one preset, got {args.preset!r}")
+    unknown = sorted(set(args.backends.split(",")) - {"mjx", "mujoco"})
+    if unknown:
+        parser.error(f"unknown backends {unknown}; valid: mjx, mujoco")
+    device = device_name()
     print(f"# {device}; host threads {os.cpu_count()}", flush=True)
     rows = []
     for seeds in sorted({1, args.seeds}):
