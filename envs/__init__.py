@@ -1,16 +1,19 @@
 """Target registry: ``make_target(name, **kwargs) -> Target`` (docs/ARCHITECTURE.md).
 
 Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py) and grasp3, grasp7 (envs/grasp.py,
-imported only when asked for, so the analytic targets never load MuJoCo).
+imported only when asked for, so the analytic targets never load MuJoCo).  A user's own
+reward becomes a target with ``target_from_reward(fn, low, high, host=...)``
+(envs/custom.py), or ``make_target(fn, low=..., high=...)``.
 """
 
 from __future__ import annotations
 
 import inspect
 
+from envs.custom import target_from_reward
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
-__all__ = ["Target", "TARGET_NAMES", "GRASP_TARGET_NAMES", "make_target"]
+__all__ = ["Target", "TARGET_NAMES", "GRASP_TARGET_NAMES", "make_target", "target_from_reward"]
 
 # The simulated grasps (envs/grasp.py): a rollout and a 7-DOF grasp map in Target.info.
 GRASP_TARGET_NAMES = ("grasp3", "grasp7")
@@ -24,23 +27,34 @@ _ANALYTIC = {
 }
 
 
-def make_target(name: str, **kwargs) -> Target:
+def make_target(name, **kwargs) -> Target:
     """Build the target ``name`` with factory keyword arguments ``kwargs``.
+
+    ``name`` may also be a reward function: ``make_target(fn, low=..., high=..., **kw)`` is
+    ``target_from_reward(fn, low, high, **kw)``.
 
     Raises:
       ValueError: unknown name (the message lists the valid ones) or a keyword the
         factory does not take (the message lists the ones it does).
     """
-    if name not in TARGET_NAMES:
+    if callable(name):
+        factory, args = target_from_reward, (name,)
+    elif name not in TARGET_NAMES:
         raise ValueError(f"unknown target {name!r}; valid names: {', '.join(TARGET_NAMES)}")
-    if name in GRASP_TARGET_NAMES:
+    elif name in GRASP_TARGET_NAMES:
         from envs.grasp import make_grasp_target  # lazy: MuJoCo/MJX only when needed
 
         return make_grasp_target(name, **kwargs)
-    factory = _ANALYTIC[name]
-    accepted = tuple(inspect.signature(factory).parameters)
+    else:
+        factory, args = _ANALYTIC[name], ()
+    accepted = tuple(inspect.signature(factory).parameters)[len(args):]
     unknown = sorted(set(kwargs) - set(accepted))
     if unknown:
-        raise ValueError(f"target {name!r} takes no argument(s) {unknown}; "
+        label = "a reward function" if args else f"target {name!r}"
+        raise ValueError(f"{label} takes no argument(s) {unknown}; "
                          f"accepted: {', '.join(accepted) or 'none'}")
-    return factory(**kwargs)
+    missing = [k for k in ("low", "high") if args and k not in kwargs]
+    if missing:
+        raise ValueError(f"a reward function needs the argument(s) {missing}: its box, e.g. "
+                         "make_target(fn, low=[-1, -1], high=[1, 1])")
+    return factory(*args, **kwargs)
