@@ -12,7 +12,8 @@ jitted training step like the analytic targets.  A host function (numpy, a simul
 test rig) leaves the compiled program through ``jax.pure_callback``: it receives a numpy
 float32 array (M, D) and returns (M,); under ``jax.vmap`` (a grid of runs,
 ``flowps_jax.sweep``) the batches of all G vmapped runs reach it as one flat batch of
-M = G * N rows (``vmap_method="expand_dims"``), so a grid costs one host call per epoch.
+M = G * N rows (``vmap_method="expand_dims"``), so a grid costs one host call per epoch;
+a grid sharded over several devices is gathered onto one device for that call.
 JAX treats the callback as pure: it may call it again or skip a call whose result is unused
 (Algorithm 1 uses every result, once).  A host reward is not differentiable, so
 ``TrainConfig(exact_reward_gradient=True)`` (a baseline that differentiates r) needs a JAX

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import envs
+from flowps_jax.sweep import make_grid_runner, stack_trees, take
 from flowps_jax.train import make_trainer
 
 README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
@@ -31,9 +32,13 @@ def readme():
     return namespace
 
 
-def _near_peak(flow, params, peak, key=jax.random.key(5), n=4000):
+_SAMPLERS = {}
+
+
+def _near_peak(flow, params, peak, n=4000):
     """Share of n policy samples within 0.5 of the peak (the uniform on [-1, 1]^3: 0.065)."""
-    x, _ = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, key, n)
+    sample = _SAMPLERS.setdefault(id(flow), jax.jit(flow.sample_and_log_prob, static_argnums=2))
+    x, _ = sample(params, jax.random.key(5), n)
     return float(jnp.mean(jnp.linalg.norm(x - jnp.asarray(peak, jnp.float32), axis=1) < 0.5))
 
 
@@ -76,9 +81,9 @@ def test_jax_reward_trains_from_the_same_pretrained_state(readme):
     assert after > 0.5 and after > 5 * before, (before, after)
 
 
-def test_host_reward_under_vmap_is_one_flat_call_per_epoch(readme):
-    """A grid of 2 runs (what flowps_jax.sweep does): one host call of 2 x 256 rows per epoch;
-    run 0 starts exactly like the README's single run, and both runs move mass."""
+def test_host_reward_in_a_vmapped_grid_is_one_flat_call_per_epoch(readme):
+    """A grid of 2 runs through flowps_jax.sweep's GridRunner (jit of vmap): one host call of
+    2 x 256 rows per epoch; run 0 starts exactly like the README's single run; both move mass."""
     ns = readme
     shapes = []
 
@@ -88,19 +93,16 @@ def test_host_reward_under_vmap_is_one_flat_call_per_epoch(readme):
 
     target = envs.target_from_reward(counted, *BOX, host=True)
     probe_calls = len(shapes)
-    trainer = make_trainer(ns["flow"], target, ns["config"])
+    runner = make_grid_runner(make_trainer(ns["flow"], target, ns["config"]))
     state = ns["state"]
-    states = jax.tree.map(lambda a: jnp.stack([a, a]), state)
-    states = states.replace(key=jnp.stack([state.key, jax.random.key(9)]))
-    grid = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)), static_argnums=1)
-    trained, metrics = grid(states, 40)
+    states = runner.place(stack_trees([state, state.replace(key=jax.random.key(9))]))
+    trained, metrics = runner.run_chunk(states, 40)
     jax.block_until_ready(trained)
     assert shapes[probe_calls:] == [(2 * 256, 3)] * 40
     np.testing.assert_allclose(metrics["reward_mean"][0, 0], ns["per_epoch"]["reward_mean"][0], rtol=1e-5)
     assert not np.allclose(metrics["reward_mean"][0], metrics["reward_mean"][1])
     for g in range(2):
-        params = jax.tree.map(lambda a: a[g], trained.flow_params)
-        assert _near_peak(ns["flow"], params, ns["PEAK"]) > 0.5
+        assert _near_peak(ns["flow"], take(trained.flow_params, g), ns["PEAK"]) > 0.5
 
 
 def test_rewards_see_only_the_box_and_agree_across_backends():
