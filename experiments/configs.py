@@ -29,6 +29,7 @@ __all__ = [
     "ConfigError",
     "RunConfig",
     "RUN_CONTROL",
+    "HYPER_FIELDS",
     "validate",
     "from_dict",
     "saved_identity",
@@ -44,6 +45,10 @@ __all__ = [
 class ConfigError(ValueError):
     """A configuration error: the message is one line naming the bad value."""
 
+
+#: The RunConfig fields that are traced hyperparameters (``flowps_jax.train.Hyper``): the
+#: fields a grid may vary (besides Hyper.inner_iters, traced up to the static --inner_iters).
+HYPER_FIELDS = ("alpha_start", "alpha_end", "decay_epochs", "beta", "p_c", "flow_lr", "surrogate_lr")
 
 RUN_CONTROL = ("epochs", "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
 
@@ -142,7 +147,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     """
     from envs import TARGET_NAMES
     from flowps_jax.flows import FLOW_KINDS
-    from flowps_jax.train import check_flow_lr_decay
+    from flowps_jax.train import check_flow_lr_decay, check_hyper
 
     if cfg.target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {cfg.target!r}; choose one of {', '.join(TARGET_NAMES)}")
@@ -159,22 +164,21 @@ def validate(cfg: RunConfig) -> RunConfig:
     if not hidden or not all(isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 1
                              for h in hidden):
         raise ConfigError(f"--surrogate_hidden must be positive integers, got {cfg.surrogate_hidden!r}")
-    for name in ("bound", "alpha_start", "alpha_end", "flow_lr", "surrogate_lr"):
-        v = getattr(cfg, name)
-        if not (np.isfinite(v) and v > 0):
-            raise ConfigError(f"--{name} must be a positive number, got {v!r}")
-    for name in ("decay_epochs", "beta"):
-        v = getattr(cfg, name)
-        if not (np.isfinite(v) and v >= 0):
-            raise ConfigError(f"--{name} must be a number >= 0, got {v!r}")
+    if not (np.isfinite(cfg.bound) and cfg.bound > 0):
+        raise ConfigError(f"--bound must be a positive number, got {cfg.bound!r}")
+    hyper_fields = {name: getattr(cfg, name) for name in HYPER_FIELDS}
+    for name, v in hyper_fields.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ConfigError(f"--{name} must be a number, got {v!r}")
+    try:
+        check_hyper(hyper_fields, prefix="--")  # the ranges of train.HYPER_RULES, as for every grid
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     try:
         decay = check_flow_lr_decay(cfg.flow_lr_decay)
     except ValueError:
         raise ConfigError("--flow_lr_decay must be start,length,factor with start >= 0, length > 0 and "
                           f"factor in (0, 1], got {cfg.flow_lr_decay!r}") from None
-    pc_max = 1.0 / np.sqrt(2.0 * np.pi)
-    if not (0.0 < cfg.p_c < pc_max):
-        raise ConfigError(f"--p_c must lie in (0, 1/sqrt(2 pi) = {pc_max:.5f}), got {cfg.p_c!r}")
     if (cfg.box_low is None) != (cfg.box_high is None):
         raise ConfigError("--box_low and --box_high must be given together")
     box = {}
@@ -323,8 +327,7 @@ def hyper_of(cfg: RunConfig):
     """The ``Hyper`` (float32 scalars) of a RunConfig."""
     from flowps_jax.train import default_hyper
 
-    return default_hyper(alpha_start=cfg.alpha_start, alpha_end=cfg.alpha_end, decay_epochs=cfg.decay_epochs,
-                         beta=cfg.beta, p_c=cfg.p_c, flow_lr=cfg.flow_lr, surrogate_lr=cfg.surrogate_lr)
+    return default_hyper(**{name: getattr(cfg, name) for name in HYPER_FIELDS})
 
 
 def build(cfg: RunConfig, **train_overrides) -> Built:

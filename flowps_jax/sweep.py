@@ -30,6 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from flowps_jax.train import Hyper, check_hyper
+
 __all__ = [
     "Grid",
     "make_grid",
@@ -91,7 +93,9 @@ def make_grid(base_hyper: Any, seeds: Sequence[int], axes: Mapping[str, Sequence
       zipped: a list of joint settings swept together as one axis (for example
         ``[{"alpha_start": 0.9, "decay_epochs": 8000}, {...}]``).
 
-    Raises ValueError for an unknown field, an empty axis or no seeds.
+    Raises ValueError for an unknown field, an empty axis, no seeds, or a value that a
+    single run refuses (``train.check_hyper``: the message names the field, the value and
+    the grid index).
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -120,7 +124,9 @@ def make_grid(base_hyper: Any, seeds: Sequence[int], axes: Mapping[str, Sequence
         hypers.append(hyper)
         seed_list.append(seed)
         labels.append({"seed": seed, **{k: float(v) for k, v in setting.items()}})
-    return Grid(np.asarray(seed_list, np.int64), stack_trees(hypers), tuple(labels))
+    stacked = stack_trees(hypers)
+    check_hyper(stacked)  # the grid index of the message is the configuration's index in labels
+    return Grid(np.asarray(seed_list, np.int64), stacked, tuple(labels))
 
 
 def pad_to_multiple(tree: Any, multiple: int) -> tuple[Any, int]:
@@ -177,6 +183,9 @@ class GridRunner:
         return self.place(keys), self.place(hypers), n
 
     def init(self, keys: jax.Array, hypers: Any) -> Any:
+        """The stacked initial states; concrete ``hypers`` are range-checked before tracing."""
+        if isinstance(hypers, Hyper):
+            check_hyper(hypers)
         return self._init(keys, hypers)
 
     def run_chunk(self, states: Any, num_epochs: int) -> tuple[Any, Any]:

@@ -32,7 +32,7 @@ program too.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Any, Callable, Mapping, NamedTuple, Optional
 
 import flax.struct
 import jax
@@ -41,7 +41,7 @@ import numpy as np
 import optax
 from jax.typing import ArrayLike
 
-from flowps_jax.buffer import BufferState, make_buffer, pc_from_radius, radius_from_pc
+from flowps_jax.buffer import PC_MAX, BufferState, make_buffer, pc_from_radius, radius_from_pc
 from flowps_jax.losses import policy_loss
 from flowps_jax.pretrain import pretrain_uniform
 from flowps_jax.schedules import alpha_schedule, beta_schedule
@@ -50,6 +50,7 @@ from flowps_jax.surrogate import ACTIVATIONS, make_surrogate, scale_rewards
 __all__ = [
     "Hyper",
     "default_hyper",
+    "HYPER_RULES",
     "check_hyper",
     "check_flow_lr_decay",
     "TrainConfig",
@@ -94,28 +95,74 @@ _HYPER_DEFAULTS = dict(
 )
 
 
-def check_hyper(hyper: Hyper) -> None:
-    """Raises ValueError for concrete hyperparameter values out of range.
+#: The range of every Hyper field: name -> (the range in words, predicate on a float64 array).
+#: Every value must also be finite, except inner_iters, whose +inf means "all of
+#: TrainConfig.inner_iters". The one statement of these ranges: ``check_hyper`` applies it to
+#: single runs, grids (``flowps_jax.sweep``) and ``experiments.configs.validate``.
+HYPER_RULES: dict[str, tuple[str, Callable[[np.ndarray], np.ndarray]]] = {
+    "alpha_start": ("> 0", lambda v: v > 0),
+    "alpha_end": ("> 0", lambda v: v > 0),
+    "decay_epochs": (">= 0", lambda v: v >= 0),
+    "beta": (">= 0", lambda v: v >= 0),
+    "p_c": (f"in (0, 1/sqrt(2 pi) = {PC_MAX:.5f})", lambda v: (v > 0) & (v < PC_MAX)),
+    "flow_lr": ("> 0", lambda v: v > 0),
+    "surrogate_lr": ("> 0", lambda v: v > 0),
+    "inner_iters": (">= 1 (inf: all TrainConfig.inner_iters)", lambda v: v >= 1),
+}
 
-    Traced values cannot be checked here (p_c is then clipped by ``radius_from_pc``).
+
+def _concrete(value) -> Optional[np.ndarray]:
+    """``value`` as a float64 numpy array, or None when it is traced (jit, grad, eval_shape)."""
+    try:
+        return np.asarray(value, np.float64)
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        return None
+
+
+def check_hyper(hyper: Hyper | Mapping[str, ArrayLike], *, prefix: str = "hyperparameter ") -> None:
+    """Raises ValueError for a concrete hyperparameter value outside ``HYPER_RULES``.
+
+    ``hyper`` is a Hyper of scalars or of (G,) arrays (a grid: the message names the
+    first bad grid index), or a mapping holding some of its fields. Traced values
+    cannot be checked and are skipped (check the concrete grid before tracing it:
+    under jit a p_c outside the range is clipped by ``radius_from_pc``).
+    The message is one line, ``{prefix}{name}={value} [at grid index g] must be {range}``.
     """
-    checks = {
-        "alpha_start": lambda v: v > 0,
-        "alpha_end": lambda v: v > 0,
-        "decay_epochs": lambda v: v >= 0,
-        "beta": lambda v: v >= 0,
-        "p_c": lambda v: (v > 0) & (v < 1.0 / np.sqrt(2 * np.pi)),
-        "flow_lr": lambda v: v > 0,
-        "surrogate_lr": lambda v: v > 0,
-        "inner_iters": lambda v: v >= 1,
-    }
-    for name, ok in checks.items():
-        try:
-            value = np.asarray(getattr(hyper, name))
-        except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+    items = hyper.items() if isinstance(hyper, Mapping) else zip(hyper._fields, hyper)
+    for name, raw in items:
+        if name not in HYPER_RULES:
             continue
-        if not np.all(ok(value)) or (name != "inner_iters" and not np.all(np.isfinite(value))):
-            raise ValueError(f"hyperparameter {name} out of range: {value}")
+        value = _concrete(raw)
+        if value is None:
+            continue
+        rule, ok = HYPER_RULES[name]
+        finite = np.isfinite(value) | (name == "inner_iters")
+        with np.errstate(invalid="ignore"):
+            good = ok(value) & finite
+        if np.all(good):
+            continue
+        index = tuple(int(i) for i in np.argwhere(~good)[0])
+        where = "" if not index else f" at grid index {index[0] if len(index) == 1 else index}"
+        must = f"be {rule}" if finite[index] else f"be finite and {rule}"
+        raise ValueError(f"{prefix}{name}={value[index]:.6g}{where} must {must}")
+
+
+@jax.custom_batching.custom_vmap
+def _checked(hyper: Hyper) -> Hyper:
+    """The identity; under ``jax.vmap`` with concrete inputs it checks the whole grid first.
+
+    Inside a vmapped ``init`` the hyperparameters are batch tracers, which hide the
+    values; this rule sees the batched (concrete, unless also jitted) grid instead.
+    Nested vmaps check at the outermost level, where the values are concrete.
+    """
+    return hyper
+
+
+@_checked.def_vmap
+def _checked_vmap(axis_size, in_batched, hyper):
+    del axis_size
+    check_hyper(hyper)
+    return _checked(hyper), in_batched[0]
 
 
 def default_hyper(**overrides: ArrayLike) -> Hyper:
@@ -349,8 +396,8 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         return x_safe, r, finite & x_ok, n_bad
 
     def init(key: jax.Array, hyper: Hyper) -> TrainState:
-        check_hyper(hyper)
-        hyper = Hyper(*[jnp.asarray(v, jnp.float32) for v in hyper])
+        check_hyper(hyper)  # concrete scalars or a concrete grid passed unvmapped
+        hyper = _checked(Hyper(*[jnp.asarray(v, jnp.float32) for v in hyper]))  # a vmapped concrete grid
         k_flow, k_pre, k_sur, k_run = jax.random.split(key, 4)
         flow_params = flow.init(k_flow)
         if config.pretrain_steps > 0:

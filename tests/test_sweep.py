@@ -168,8 +168,9 @@ def test_parse_grid_presets_and_labels():
         sweep_script.preset_config("nope", configs.RunConfig())
     with pytest.raises(configs.ConfigError, match="static maximum"):
         sweep_script._check_labels(configs.RunConfig(inner_iters=12), [{"seed": 0, "inner_iters": 24.0}])
-    with pytest.raises(configs.ConfigError, match="p_c"):
-        sweep_script._check_labels(configs.RunConfig(), [{"seed": 0, "p_c": 0.5}])
+    with pytest.raises(configs.ConfigError, match="at grid index 1 must be an integer"):
+        sweep_script._check_labels(configs.RunConfig(inner_iters=12), [{"seed": 0, "inner_iters": 3.0},
+                                                                      {"seed": 0, "inner_iters": 2.5}])
 
 
 def test_write_table(tmp_path):
