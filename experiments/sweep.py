@@ -3,6 +3,9 @@
     python -m experiments.sweep --preset=entropy_speed --seeds=0,1,2
     python -m experiments.sweep --preset=beta --time_scale=0.2          # 2,000 instead of 10,000 epochs
     python -m experiments.sweep --target=gmm --grid="beta=0.5,1;alpha_end=0.5,1" --seeds=0,1 --epochs=2000
+    python -m experiments.sweep --target=grasp7 --seeds=0,1,2,3 --epochs=10000 --alpha_start=1.0 \
+        --decay_epochs=2000 --pretrain_steps=1000 --workdir=runs/grasp7 --stop_after_s=510   # rerun to go on
+    python -m experiments.sweep --workdir=runs/grasp7 --export=2   # its seed 2 as a work directory for sample.py
 
 Presets (experiments/configs.py, ``PRESETS``) reproduce the thesis comparisons:
 ``entropy_speed`` (Fig. 6.1), ``inner_iters`` (Fig. 6.2), ``spline_entropy_speed``

@@ -11,6 +11,11 @@ surrogate_lr) can vary along the grid, because the trainer takes them as arrays:
 Static settings (batch size, inner iterations, network sizes) change the program,
 so a grid over them is one such program per value (the experiment scripts loop).
 
+A grid refuses what a single run refuses: ``make_grid`` and ``GridRunner.init`` check
+the concrete values with ``train.check_hyper`` before anything is traced (inside a jit a
+p_c outside (0, 1/√(2π)) would only be clipped), naming the field, the value and the
+configuration's index.
+
 With several local devices the grid axis is sharded: a 1-D ``jax.sharding.Mesh``
 named ``"config"`` over ``jax.devices()``, every array of the stacked state placed
 with ``NamedSharding(mesh, PartitionSpec("config"))``. The configurations are
