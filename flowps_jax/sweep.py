@@ -11,6 +11,11 @@ surrogate_lr) can vary along the grid, because the trainer takes them as arrays:
 Static settings (batch size, inner iterations, network sizes) change the program,
 so a grid over them is one such program per value (the experiment scripts loop).
 
+A grid refuses what a single run refuses: ``make_grid`` and ``GridRunner.init`` check
+the concrete values with ``train.check_hyper`` before anything is traced (inside a jit a
+p_c outside (0, 1/√(2π)) would only be clipped), naming the field, the value and the
+configuration's index.
+
 With several local devices the grid axis is sharded: a 1-D ``jax.sharding.Mesh``
 named ``"config"`` over ``jax.devices()``, every array of the stacked state placed
 with ``NamedSharding(mesh, PartitionSpec("config"))``. The configurations are
@@ -29,6 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from flowps_jax.train import Hyper, check_hyper
 
 __all__ = [
     "Grid",
@@ -91,7 +98,9 @@ def make_grid(base_hyper: Any, seeds: Sequence[int], axes: Mapping[str, Sequence
       zipped: a list of joint settings swept together as one axis (for example
         ``[{"alpha_start": 0.9, "decay_epochs": 8000}, {...}]``).
 
-    Raises ValueError for an unknown field, an empty axis or no seeds.
+    Raises ValueError for an unknown field, an empty axis, no seeds, or a value that a
+    single run refuses (``train.check_hyper``: the message names the field, the value and
+    the grid index).
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -120,7 +129,9 @@ def make_grid(base_hyper: Any, seeds: Sequence[int], axes: Mapping[str, Sequence
         hypers.append(hyper)
         seed_list.append(seed)
         labels.append({"seed": seed, **{k: float(v) for k, v in setting.items()}})
-    return Grid(np.asarray(seed_list, np.int64), stack_trees(hypers), tuple(labels))
+    stacked = stack_trees(hypers)
+    check_hyper(stacked)  # the grid index of the message is the configuration's index in labels
+    return Grid(np.asarray(seed_list, np.int64), stacked, tuple(labels))
 
 
 def pad_to_multiple(tree: Any, multiple: int) -> tuple[Any, int]:
@@ -177,6 +188,9 @@ class GridRunner:
         return self.place(keys), self.place(hypers), n
 
     def init(self, keys: jax.Array, hypers: Any) -> Any:
+        """The stacked initial states; concrete ``hypers`` are range-checked before tracing."""
+        if isinstance(hypers, Hyper):
+            check_hyper(hypers)
         return self._init(keys, hypers)
 
     def run_chunk(self, states: Any, num_epochs: int) -> tuple[Any, Any]:
