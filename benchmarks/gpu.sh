@@ -9,7 +9,7 @@
 # PYTHONPATH; without .whl/ the environment is taken as it is. Logs go to $OUT (or ./gpu_out).
 #   bash benchmarks/gpu.sh tests [PYTEST ARGS]       # the lock check, then pytest (default: the tests that
 #                                                    #   need no display: tests -k "not render and not wheel")
-#   bash benchmarks/gpu.sh session                   # grasp3 training, flows.py --quick, sweep.py
+#   bash benchmarks/gpu.sh quick                     # grasp3 training, flows.py --quick, sweep.py
 #   bash benchmarks/gpu.sh train7 SECONDS            # grasp7 training (gpu_runs/grasp7b's settings)
 #   bash benchmarks/gpu.sh train3 SECONDS            # grasp3 training (current physics)
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
@@ -19,14 +19,14 @@
 #   bash benchmarks/gpu.sh tf32 SECONDS              # sweep.py, default vs highest matmul precision
 # Training (train7, train3) resumes from its work directory in gpu_runs/ (git-ignored, carried
 # back and forth as needed) when it holds a checkpoint. Environment: G3_EPOCHS, G3_DECAY
-# (session: 400, 200; train3: 300, 150), G7_EPOCHS, G7_DECAY (1400, 400), SIM_PRESETS
+# (quick: 400, 200; train3: 300, 150), G7_EPOCHS, G7_DECAY (1400, 400), SIM_PRESETS
 # (default,it4_ls4,lean,tf32), RA_FLAGS (flags added to results_analytic, e.g. --variants=tuned;
 # each group writes $OUT/ra/<group>.json as soon as it ends, so a run cut short keeps those).
 set -u
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 export PYTHONUNBUFFERED=1
-usage="usage: bash benchmarks/gpu.sh wheels|tests|session|train7|train3|sim|sample|results|sweeps|tf32 [ARGS]"
+usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|sim|sample|results|sweeps|tf32 [ARGS]"
 [ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
 phase=$1; shift
 
@@ -42,7 +42,7 @@ fi
 # needs NAME N ARGS...: exit 2 with a one-line message unless ARGS holds at least N arguments
 needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
 case $phase in
-  tests|session) ;;
+  tests|quick) ;;
   train7|train3|sim|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
   *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
 esac
@@ -91,7 +91,7 @@ case $phase in
     python3 -m pytest -q "$@" 2>&1 | tee "$out/tests.log" | grep -v -i warp | tail -n 40
     exit "${PIPESTATUS[0]}"
     ;;
-  session)
+  quick)
     step grasp3_train 300 python3 -m experiments.train --target=grasp3 --epochs=${G3_EPOCHS:-400} --chunk=50 \
       --checkpoint_every=200 --alpha_start=1.0 --decay_epochs=${G3_DECAY:-200} --pretrain_steps=1000 \
       --workdir="$out/grasp3" --noprogress
