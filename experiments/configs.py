@@ -12,8 +12,11 @@ The absl flags of ``experiments/train.py`` and ``experiments/sweep.py`` are gene
 the fields of RunConfig (:func:`define_flags`), so flag names are field names:
 ``--target --flow --epochs --batch --inner_iters --beta --seed`` and so on.
 
-The defaults are the README's main job: a short CPU run on ``gmm`` (about 5 minutes on
-2 cores, see :data:`MAIN_JOB_NOTE`).
+RunConfig's own defaults are the plain settings (METHOD's importance weights, a 4-layer
+flow, β = 1) that the thesis presets and the benchmarks build on. :data:`MAIN_JOB` holds
+where the README's main job departs from them; they are the flag defaults of
+``experiments/train.py``, so ``python -m experiments.train`` alone is a short CPU run on
+``gmm`` (under 5 minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import json
+from types import MappingProxyType
 from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
@@ -29,6 +33,8 @@ __all__ = [
     "ConfigError",
     "RunConfig",
     "RUN_CONTROL",
+    "MAIN_JOB",
+    "main_job",
     "validate",
     "from_dict",
     "saved_identity",
@@ -48,8 +54,12 @@ class ConfigError(ValueError):
 RUN_CONTROL = ("epochs", "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
 
 
-# phi(0.05): duplicates closer than 0.05 in the box normalised to [-1, 1]^D (train.py's default)
-_PC_DEFAULT = float(np.exp(-0.5 * 0.05**2) / np.sqrt(2.0 * np.pi))
+def _pc_of_radius(radius: float) -> float:
+    """p_c = phi(radius): duplicates closer than ``radius`` in the box normalised to [-1, 1]^D."""
+    return float(np.exp(-0.5 * radius**2) / np.sqrt(2.0 * np.pi))
+
+
+_PC_DEFAULT = _pc_of_radius(0.05)
 
 
 def _f(default, help_text, kind=None):
@@ -93,7 +103,8 @@ class RunConfig:
     alpha_end: float = _f(0.5, "entropy weight after the decay")
     decay_epochs: float = _f(1500.0, "epochs over which alpha falls (beta is 0 until then)")
     beta: float = _f(1.0, "M-projection weight after the decay")
-    p_c: float = _f(_PC_DEFAULT, "duplicate-filter kernel level, in (0, 1/sqrt(2 pi)); default: radius 0.05")
+    p_c: float = _f(_PC_DEFAULT, "duplicate-filter kernel level phi(radius), in (0, 1/sqrt(2 pi)): 0.398444 is "
+                    "radius 0.05, 0.398922 radius 0.01")
     flow_lr: float = _f(1e-3, "Adam learning rate of the flow")
     surrogate_lr: float = _f(1e-3, "Adam learning rate of the surrogate")
     seed: int = _f(0, "seed of the run")
@@ -118,13 +129,32 @@ class RunConfig:
         return dataclasses.replace(self, **kw)
 
 
+# The README main job: RunConfig's plain settings changed where the analytic results support it
+# (benchmarks/results_analytic.md). Its flow, weights and buffer are the gmm group's `precise`
+# variant: an rq-spline of 8 layers / 16 bins (gmm_capacity: precision 0.81-0.83 against
+# 0.67-0.70 for 4 layers / 8 bins), tempered importance weights and β = 20 (gmm_buffer, gmm_big),
+# duplicate radius 0.01 and a 128x128 surrogate (gmm_surrogate: 0.92-0.93), σ undone in the loss
+# as in the thesis's gmm runs (§6.1), the flow's learning rate constant (gmm_precision: at this
+# budget the decay costs precision). Its budget is that of the CPU check, where these settings
+# reached coverage 1.0 with precision 0.955 and 0.925 (seeds 0, 1): 1,000 epochs of 500 samples,
+# α 0.9 -> 0.5 over the first 400.
+MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
+    num_layers=8, num_bins=16, surrogate_hidden=(128, 128), unscale=True, tempered_weights=True,
+    beta=20.0, p_c=_pc_of_radius(0.01), batch=500, decay_epochs=400.0, epochs=1000))
+
 MAIN_JOB_NOTE = (
-    "defaults = the README main job: gmm, rq_spline flow (4 layers, width 64) pre-trained on the uniform "
-    "(500 steps), batch 2000, I = 12, alpha 0.9 -> 0.5 over 1500 epochs, beta 1, 2500 epochs"
+    "flag defaults = the README main job: gmm, rq_spline flow (8 layers / 16 bins, width 64) pre-trained on "
+    "the uniform (500 steps), batch 500, I = 12, surrogate 128x128, alpha 0.9 -> 0.5 over 400 epochs, then "
+    "beta 20 with tempered weights and duplicate radius 0.01, sigma undone, 1000 epochs"
 )
 
 _POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "buffer_size", "epochs",
              "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
+
+
+def main_job(**overrides) -> RunConfig:
+    """The validated RunConfig of the README main job (:data:`MAIN_JOB`), with ``overrides``."""
+    return validate(RunConfig(**{**MAIN_JOB, **overrides}))
 
 
 def _kwargs(value) -> tuple:

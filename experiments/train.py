@@ -1,12 +1,16 @@
 """Train a flow policy on a black-box target (thesis Algorithm 1, §4.5).
 
-    python -m experiments.train                      # the README main job (gmm, ~5 min on 2 cores)
-    python -m experiments.train --target=planar --target_kwargs=n_links=7,prior=True \\
+    python -m experiments.train                      # the README main job (gmm, < 5 min on 2 cores)
+    python -m experiments.train --nomain_job --target=planar --target_kwargs=n_links=7,prior=True \\
         --epochs=10000 --decay_epochs=2000 --alpha_start=1.0 --workdir=runs/planar7
 
-The defaults are the main job: gmm, an rq_spline flow (4 coupling layers, width 64)
-pre-trained for 500 steps on the uniform over the box, batch 2,000, 12 inner
-iterations, α 0.9 -> 0.5 over 1,500 epochs, β = 1 afterwards, 2,500 epochs.
+The flag defaults are the main job (``configs.MAIN_JOB`` over RunConfig's plain
+settings): gmm, an rq_spline flow (8 coupling layers, 16 bins, width 64) pre-trained for
+500 steps on the uniform over the box, batch 500, 12 inner iterations on a 128x128
+surrogate, α 0.9 -> 0.5 over 400 epochs, then β = 20 with tempered importance weights
+and duplicate radius 0.01, σ undone in the loss, 1,000 epochs. Every other target's run
+names its settings (README); ``--nomain_job`` starts from RunConfig's plain defaults
+instead (METHOD's importance weights, a 4-layer flow, β = 1, batch 2,000, 2,500 epochs).
 
 Writes into ``--workdir`` (default ``runs/<target>_default``):
 
@@ -27,6 +31,7 @@ flags, 1 for a bad work directory) before anything is written.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -40,7 +45,7 @@ import numpy as np
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
 
-__all__ = ["train", "default_workdir", "read_jsonl", "main"]
+__all__ = ["train", "default_workdir", "read_jsonl", "flags_config", "main"]
 
 
 def default_workdir(cfg: configs.RunConfig) -> str:
@@ -217,6 +222,15 @@ def train(cfg: configs.RunConfig, workdir: str | None = None, *, progress: bool 
     return final
 
 
+def flags_config(fv) -> configs.RunConfig:
+    """The RunConfig of the parsed flags: over the main job, or with ``--nomain_job`` over
+    RunConfig's plain defaults (a flag given on the command line wins either way)."""
+    plain = {} if fv.main_job else {
+        f.name: f.default for f in dataclasses.fields(configs.RunConfig)
+        if f.name in configs.MAIN_JOB and not fv[f.name].present}
+    return configs.from_flags(fv, **plain)
+
+
 def main(argv) -> int:
     from absl import flags, logging
 
@@ -227,7 +241,7 @@ def main(argv) -> int:
         return 2
     fv = flags.FLAGS
     try:
-        cfg = configs.from_flags(fv)
+        cfg = flags_config(fv)
         train(cfg, fv.workdir or default_workdir(cfg), progress=fv.progress)
     except configs.ConfigError as err:
         print(f"train.py: error: {err}", file=sys.stderr)
@@ -238,13 +252,17 @@ def main(argv) -> int:
     return 0
 
 
-def _define_flags() -> None:
+def _define_flags(flag_values=None) -> None:
+    """The script's flags in ``flag_values`` (default absl's global FLAGS): RunConfig's, at the main job."""
     from absl import flags
 
-    configs.define_flags()
-    flags.adopt_module_key_flags(configs)  # --helpshort lists the RunConfig flags too
-    flags.DEFINE_string("workdir", None, "work directory (default runs/<target>_default)")
-    flags.DEFINE_boolean("progress", True, "show a progress bar")
+    fv = flag_values if flag_values is not None else flags.FLAGS
+    configs.define_flags(fv, defaults=configs.MAIN_JOB)
+    flags.adopt_module_key_flags(configs, flag_values=fv)  # --helpshort lists the RunConfig flags too
+    flags.DEFINE_string("workdir", None, "work directory (default runs/<target>_default)", flag_values=fv)
+    flags.DEFINE_boolean("progress", True, "show a progress bar", flag_values=fv)
+    flags.DEFINE_boolean("main_job", True, "flags not given take the README main job's values (configs.MAIN_JOB); "
+                         "--nomain_job: RunConfig's plain defaults", flag_values=fv)
 
 
 if __name__ == "__main__":

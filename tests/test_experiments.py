@@ -181,7 +181,7 @@ def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, tmp_path, en
         (["--box_low=0,0,0", "--box_high=1,1,1", f"--workdir={tmp_path / 'd'}"], 2,
          "the box has 3 dimensions but target 'gmm' has 2"),
         (RUN_FLAGS + ["--beta=2", f"--workdir={other}"], 1,
-         "holds a run of another configuration: beta=1.0 there, 2.0 requested"),
+         "holds a run of another configuration: beta=20.0 there, 2.0 requested"),
         (RUN_FLAGS + ["--epochs=300", f"--workdir={corrupt}"], 1, "state of checkpoint"),
         (RUN_FLAGS + [f"--workdir={done}"], 0, None),  # a complete run: no error, nothing rewritten
     ]
@@ -268,6 +268,45 @@ def test_config_validation_and_flags():
     assert configs.saved_identity({**old, "bogus": 1})["bogus"] == 1  # unreadable: compared as stored
     with pytest.raises(configs.ConfigError, match="takes no argument"):
         configs.build(configs.RunConfig(target="gmm", target_kwargs={"n_links": 3}))
+
+
+def test_train_flags_default_to_the_main_job_and_runconfig_stays_plain():
+    """train.py's flag defaults are configs.MAIN_JOB (the README main job); RunConfig's own are plain."""
+    from absl import flags
+
+    def radius(p_c):  # phi(radius) = p_c, in float64
+        return float(np.sqrt(-2.0 * np.log(p_c * np.sqrt(2.0 * np.pi))))
+
+    def parsed(*args):
+        fv = flags.FlagValues()
+        train_mod._define_flags(fv)
+        fv(["prog", *args])
+        return fv, train_mod.flags_config(fv)
+
+    fv, cfg = parsed()
+    assert cfg == configs.main_job() and fv.workdir is None and fv.progress
+    assert (cfg.target, cfg.flow, cfg.num_layers, cfg.num_bins, cfg.hidden, cfg.surrogate_hidden) == (
+        "gmm", "rq_spline", 8, 16, 64, (128, 128))
+    assert cfg.tempered_weights and cfg.unscale and cfg.flow_lr_decay is None and cfg.pretrain_steps == 500
+    assert (cfg.batch, cfg.epochs, cfg.inner_iters, cfg.buffer_size) == (500, 1000, 12, 256)
+    assert (cfg.alpha_start, cfg.alpha_end, cfg.decay_epochs, cfg.beta) == (0.9, 0.5, 400.0, 20.0)
+    assert radius(cfg.p_c) == pytest.approx(0.01, rel=1e-6)
+    # the checkpoints fall on the run's end: resuming a main job finds its last epoch saved
+    assert cfg.epochs % cfg.checkpoint_every == 0 and cfg.checkpoint_every % cfg.chunk == 0
+    # a flag still overrides the main job, and RunConfig's plain defaults (presets, benchmarks) are untouched
+    assert parsed("--beta=1", "--notempered_weights", "--num_layers=4")[1] == configs.main_job(
+        beta=1.0, tempered_weights=False, num_layers=4)
+    plain = configs.RunConfig()
+    assert (plain.num_layers, plain.num_bins, plain.surrogate_hidden, plain.tempered_weights, plain.unscale,
+            plain.beta, plain.batch, plain.epochs, plain.decay_epochs) == (4, 8, (64, 64), False, False, 1.0, 2000,
+                                                                        2500, 1500.0)
+    assert radius(plain.p_c) == pytest.approx(0.05, rel=1e-6)
+    # --nomain_job: the plain defaults, under the flags given
+    assert parsed("--nomain_job")[1] == configs.validate(plain)
+    assert parsed("--nomain_job", "--beta=3", "--num_layers=6")[1] == configs.validate(
+        plain.replace(beta=3.0, num_layers=6))
+    with pytest.raises(configs.ConfigError, match="--beta must be a number >= 0"):
+        configs.main_job(beta=-1.0)
 
 
 def test_success_of_planar_matches_numpy_kinematics():
