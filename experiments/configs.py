@@ -142,12 +142,6 @@ MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
     num_layers=8, num_bins=16, surrogate_hidden=(128, 128), unscale=True, tempered_weights=True,
     beta=20.0, p_c=_pc_of_radius(0.01), batch=500, decay_epochs=400.0, epochs=1000))
 
-MAIN_JOB_NOTE = (
-    "flag defaults = the README main job: gmm, rq_spline flow (8 layers / 16 bins, width 64) pre-trained on "
-    "the uniform (500 steps), batch 500, I = 12, surrogate 128x128, alpha 0.9 -> 0.5 over 400 epochs, then "
-    "beta 20 with tempered weights and duplicate radius 0.01, sigma undone, 1000 epochs"
-)
-
 _POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "buffer_size", "epochs",
              "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
 
