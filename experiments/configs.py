@@ -139,7 +139,7 @@ class RunConfig:
 # reached coverage 1.0 with precision 0.955 and 0.925 (seeds 0, 1): 1,000 epochs of 500 samples,
 # α 0.9 -> 0.5 over the first 400. Measured on the 2-core CPU (6 seeds): coverage 1.0 by METHOD §6
 # (every mode >= 0.115 of all samples) with precision 0.91-0.96 on five seeds; on the sixth a spike
-# of the loss at epoch ~920 ended it at coverage 0.17, precision 0.39. The decay over epochs 500-1,000
+# of the loss in epochs 900-950 ended it at coverage 0.17, precision 0.39. The decay over epochs 500-1,000
 # to 1/20 kept that seed (0.90) but cost precision on two others (0.92 and 0.88 instead of 0.95, 0.91).
 MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
     num_layers=8, num_bins=16, surrogate_hidden=(128, 128), unscale=True, tempered_weights=True,
