@@ -1,16 +1,17 @@
 """Train a flow policy on a black-box target (thesis Algorithm 1, §4.5).
 
     python -m experiments.train                      # the README main job (gmm, < 5 min on 2 cores)
-    python -m experiments.train --nomain_job --target=planar --target_kwargs=n_links=7,prior=True \\
+    python -m experiments.train --target=planar --target_kwargs=n_links=7,prior=True \\
         --epochs=10000 --decay_epochs=2000 --alpha_start=1.0 --workdir=runs/planar7
 
 The flag defaults are the main job (``configs.MAIN_JOB`` over RunConfig's plain
 settings): gmm, an rq_spline flow (8 coupling layers, 16 bins, width 64) pre-trained for
 500 steps on the uniform over the box, batch 500, 12 inner iterations on a 128x128
 surrogate, α 0.9 -> 0.5 over 400 epochs, then β = 20 with tempered importance weights
-and duplicate radius 0.01, σ undone in the loss, 1,000 epochs. Every other target's run
-names its settings (README); ``--nomain_job`` starts from RunConfig's plain defaults
-instead (METHOD's importance weights, a 4-layer flow, β = 1, batch 2,000, 2,500 epochs).
+and duplicate radius 0.01, σ undone in the loss, 1,000 epochs. Another ``--target`` (or
+``--nomain_job``) starts from RunConfig's plain defaults instead (METHOD's importance
+weights, a 4-layer flow, β = 1, batch 2,000, 2,500 epochs); ``--main_job`` puts the main
+job's values under any target.
 
 Writes into ``--workdir`` (default ``runs/<target>_default``):
 
@@ -223,9 +224,15 @@ def train(cfg: configs.RunConfig, workdir: str | None = None, *, progress: bool 
 
 
 def flags_config(fv) -> configs.RunConfig:
-    """The RunConfig of the parsed flags: over the main job, or with ``--nomain_job`` over
-    RunConfig's plain defaults (a flag given on the command line wins either way)."""
-    plain = {} if fv.main_job else {
+    """The RunConfig of the parsed flags: over the main job's values, or over RunConfig's plain
+    defaults (a flag given on the command line wins either way).
+
+    The main job's values apply when ``--main_job`` is given, or when it is not given and the
+    target is the main job's (gmm); any other target starts from the plain defaults, so a
+    command such as ``--target=planar ...`` means what it meant before the main job was tuned.
+    """
+    use_main = fv.main_job if fv["main_job"].present else fv.target == configs.main_job().target
+    plain = {} if use_main else {
         f.name: f.default for f in dataclasses.fields(configs.RunConfig)
         if f.name in configs.MAIN_JOB and not fv[f.name].present}
     return configs.from_flags(fv, **plain)
@@ -262,6 +269,7 @@ def _define_flags(flag_values=None) -> None:
     flags.DEFINE_string("workdir", None, "work directory (default runs/<target>_default)", flag_values=fv)
     flags.DEFINE_boolean("progress", True, "show a progress bar", flag_values=fv)
     flags.DEFINE_boolean("main_job", True, "flags not given take the README main job's values (configs.MAIN_JOB); "
+                         "default: on for the main job's target (gmm), off for any other; "
                          "--nomain_job: RunConfig's plain defaults", flag_values=fv)
 
 

@@ -305,7 +305,11 @@ def test_train_flags_default_to_the_main_job_and_runconfig_stays_plain():
     assert parsed("--nomain_job")[1] == configs.validate(plain)
     assert parsed("--nomain_job", "--beta=3", "--num_layers=6")[1] == configs.validate(
         plain.replace(beta=3.0, num_layers=6))
-    with pytest.raises(configs.ConfigError, match="--beta must be a number >= 0"):
+    # another target starts from the plain defaults unless --main_job asks for the main job's values
+    assert parsed("--target=sparse_gmm")[1] == configs.validate(plain.replace(target="sparse_gmm"))
+    assert parsed("--target=sparse_gmm", "--main_job")[1] == configs.main_job(target="sparse_gmm")
+    assert parsed("--target=gmm")[1] == configs.main_job()
+    with pytest.raises(configs.ConfigError, match="--beta=-1 must be >= 0"):
         configs.main_job(beta=-1.0)
 
 
