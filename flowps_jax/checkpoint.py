@@ -168,6 +168,7 @@ class Checkpointer:
         step = self._resolve(step)
         config = self.restore_config(step)
         abstract_state = jax.tree.map(_abstract, abstract_state)
+        self._check_shapes(step, abstract_state)
         _drop_closed_loop_callbacks()
         try:
             restored = self._manager.restore(
@@ -190,6 +191,30 @@ class Checkpointer:
                 )
         return state, config
 
+    def _check_shapes(self, step: int, abstract_state: Any) -> None:
+        """Raises CheckpointError naming the first leaf whose stored shape differs.
+
+        Compares the shapes in the checkpoint's metadata with ``abstract_state`` path by
+        path (PRNG-key leaves are stored as their raw data and skipped); a metadata read
+        that fails is left to the restore itself to report.
+        """
+        try:
+            stored = ocp.StandardCheckpointer().metadata(os.path.join(self.directory, str(step), STATE))
+            stored = getattr(getattr(stored, "item_metadata", stored), "tree", stored)
+            stored = {_path_names(p): tuple(m.shape) for p, m in jax.tree_util.tree_flatten_with_path(stored)[0]
+                      if hasattr(m, "shape")}
+        except Exception:  # an unreadable checkpoint: the restore names it
+            return
+        for path, leaf in jax.tree_util.tree_flatten_with_path(abstract_state)[0]:
+            names = _path_names(path)
+            if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key) or names not in stored:
+                continue
+            got, want = stored[names], tuple(leaf.shape)
+            if got != want:
+                raise CheckpointError(
+                    f"state of checkpoint {self.directory}/{step} holds shape {list(got)} at {'/'.join(names)} "
+                    f"where the trainer expects {list(want)}{_legacy_hint(names, got, want)}")
+
     def close(self) -> None:
         self._manager.close()
 
@@ -208,6 +233,30 @@ class Checkpointer:
         if step not in steps:
             raise CheckpointError(f"no checkpoint of step {step} in {self.directory} (steps: {steps})")
         return step
+
+
+def _path_names(path) -> tuple[str, ...]:
+    """A pytree path as plain names: attribute, dict key or sequence index."""
+    return tuple(str(getattr(k, "name", getattr(k, "key", getattr(k, "idx", k)))) for k in path)
+
+
+def _legacy_hint(names: tuple[str, ...], got: tuple, want: tuple) -> str:
+    """The cause of a known layout change, or ''.
+
+    A coupling flow's output layer of D (3K + 1) columns where D (3K - 1) are expected is
+    an rq-spline conditioner from before the two edge slopes per dimension, which distrax
+    ignores with ``boundary_slopes='identity'``, were dropped (flows/rq_spline.py).
+    """
+    if len(names) < 3 or names[-3:-1] != ("coupling", "out") or len(got) != len(want) or got[:-1] != want[:-1]:
+        return ""
+    dim, rest = divmod(got[-1] - want[-1], 2)
+    if rest or dim < 1 or want[-1] % dim or (want[-1] // dim + 1) % 3:
+        return ""
+    bins = (want[-1] // dim + 1) // 3
+    return (f": an rq-spline flow saved with the earlier {3 * bins + 1} conditioner outputs per dimension, "
+            f"{3 * bins - 1} now (the two unused edge slopes were dropped); delete the columns "
+            f"flows.rq_spline.legacy_edge_slope_columns({dim}, {bins}) of that layer (and of its optimiser "
+            f"moments) or train again")
 
 
 def _abstract(leaf: Any) -> jax.ShapeDtypeStruct:

@@ -118,8 +118,21 @@ def test_structure_or_shape_mismatch_is_named(tmp_path):
     with ck.Checkpointer(tmp_path) as c:
         c.save(1, state, {"a": 1})
         wider = state.replace(params={"w": jnp.zeros((5, 4)), "b": jnp.zeros(3)})
-        with pytest.raises(ck.CheckpointError):
+        with pytest.raises(ck.CheckpointError, match=r"/1 holds shape \[5, 3\] at params/w where the trainer "
+                           r"expects \[5, 4\]$"):
             c.restore(jax.eval_shape(lambda: wider))
+
+
+def test_earlier_rq_spline_layout_is_named(tmp_path):
+    # an rq-spline conditioner output of D (3K + 1) = 3 * 25 columns, where 3 * 23 are expected
+    old = {"coupling": {"out": {"w": jnp.zeros((4, 16, 75)), "b": jnp.zeros((4, 75))}}}
+    new = {"coupling": {"out": {"w": jnp.zeros((4, 16, 69)), "b": jnp.zeros((4, 69))}}}
+    with ck.Checkpointer(tmp_path) as c:
+        c.save(1, old, {"a": 1})
+        with pytest.raises(ck.CheckpointError, match=(
+                r"holds shape \[4, 75\] at coupling/out/b where the trainer expects \[4, 69\]: an rq-spline flow "
+                r"saved with the earlier 25 conditioner outputs per dimension, 23 now .*legacy_edge_slope_columns\(3, 8\)")):
+            c.restore(jax.eval_shape(lambda: new))
 
 
 def test_check_config():

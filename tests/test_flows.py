@@ -26,6 +26,7 @@ import pytest
 from flowps_jax.flows import (FLOW_KINDS, LinearSpline, QuadraticSpline,
                               check_masks, coupling_masks, make_flow, rq_spline)
 from flowps_jax.flows import quadratic_spline as qs
+from flowps_jax.flows.rq_spline import legacy_edge_slope_columns
 from flowps_jax.flows.linear_spline import MIN_DENSITY as LIN_MIN_DENSITY
 from flowps_jax.flows.linear_spline import _bin_masses
 
@@ -137,6 +138,14 @@ def _special_points(dim, b, num_bins):
   return np.stack([np.roll(pts, i) for i in range(dim)], -1)
 
 
+def _direction(flow):
+  return _perturb(_zeros(flow), seed=9, scale=1.0, lu_scale=1.0)
+
+
+def _loss_of(x, log_p):
+  return jnp.mean(log_p, -1) + 0.01 * jnp.mean(jnp.sum(x**2, -1), -1)
+
+
 @functools.lru_cache(maxsize=None)
 def _distribution_checks(kind):
   """One jit per kind: sampling, log-densities, vmap over two parameter sets, the
@@ -148,16 +157,13 @@ def _distribution_checks(kind):
 
   n, key = 256, jax.random.key(8)
 
-  def loss_of(x, log_p):
-    return jnp.mean(log_p, -1) + 0.01 * jnp.mean(jnp.sum(x**2, -1), -1)
-
   def loss(params):
-    return loss_of(*flow.sample_and_log_prob(params, key, n))
+    return _loss_of(*flow.sample_and_log_prob(params, key, n))
 
   @jax.jit
   def run(p_a, p_b, direction, x):
-    # Four parameter sets: p_a, p_b and p_a +- eps * direction (central
-    # difference of the loss), sampled under vmap and one by one (lax.map).
+    # Four parameter sets: p_a, p_b and p_a +- eps * direction, sampled under
+    # vmap and one by one (lax.map).
     eps = 1e-2
     sets = jax.tree.map(
         lambda a, b, d: jnp.stack([a, b, a + eps * d, a - eps * d]),
@@ -174,10 +180,9 @@ def _distribution_checks(kind):
     out["vmap_lpx"] = jax.vmap(flow.log_prob, (0, None))(two, pts)
     out["single_lpx"] = jax.lax.map(lambda p: flow.log_prob(p, pts), two)
     out["log_prob"] = out["single_lpx"][0, 20:]
-    # Reparameterised gradient against the central difference.
+    # Reparameterised gradient along ``direction`` (test_reparameterised_gradient
+    # compares it with a float64 central difference).
     grad = jax.grad(loss)(p_a)
-    loss_pm = loss_of(out["vmap_x"][2:], out["vmap_lp"][2:])
-    out["fd"] = (loss_pm[0] - loss_pm[1]) / (2 * eps)
     out["ad"] = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad),
                                                    jax.tree.leaves(direction)))
     out["sample_grad"] = grad
@@ -193,7 +198,7 @@ def _distribution_checks(kind):
     return out
 
   p_b = _perturb(p_a, seed=11, scale=0.2, lu_scale=0.1)
-  direction = _perturb(_zeros(flow), seed=9, scale=1.0, lu_scale=1.0)
+  direction = _direction(flow)
   x = 2.0 * np.random.default_rng(6).normal(size=(20, dim)).astype(np.float32)
   return run(p_a, p_b, direction, x)
 
@@ -221,17 +226,36 @@ def test_vmap_over_two_parameter_sets(kind):
 
 @pytest.mark.parametrize("kind", FLOW_KINDS)
 def test_reparameterised_gradient(kind):
-  """d/dtheta of mean log p(x(theta)) + 0.01 E|x|^2 through the samples equals a
-  central finite difference along a random direction."""
+  """d/dtheta of mean log p(x(theta)) + 0.01 E|x|^2 through the samples (float32)
+  equals a float64 central finite difference along a random direction.
+
+  The loss is only piecewise smooth in theta (its gradient jumps where a sample
+  crosses a knot, or the bound), so the difference is taken in float64 with a small
+  step: with float32 and eps = 1e-2 the kinks alone move it by up to 10%."""
   out = _distribution_checks(kind)
-  ad, fd = float(out["ad"]), float(out["fd"])
+  ad = float(out["ad"])
   for leaf in jax.tree.leaves(out["sample_grad"]):
     assert bool(jnp.all(jnp.isfinite(leaf)))
   assert abs(ad) > 1e-3
-  # float32 with eps = 1e-2. The linear spline's log-det is piecewise constant in
-  # x: the difference moves samples across bin edges, so it is only close.
-  tol = 0.2 if kind == "linear_spline" else 0.05
-  assert abs(fd - ad) < tol * abs(ad) + 1e-3
+  flow, p_a = _flow_and_params(kind, 3)
+  direction, eps = _direction(flow), 1e-4
+  with jax.enable_x64(True):
+    shift = lambda s: jax.tree.map(
+        lambda a, d: np.float64(a) + s * eps * np.float64(d), p_a, direction)
+    # sample_and_log_prob's draw, in float64 from the base noise on
+    u = np.float64(jax.random.normal(jax.random.key(8), (256, 3), jnp.float32))
+
+    @jax.jit
+    def loss(p):
+      x, logdet = flow.bijector(p).forward_and_log_det(u)
+      log_p = -0.5 * jnp.sum(u**2, -1) - 1.5 * np.log(2 * np.pi) - logdet
+      return _loss_of(x, log_p)
+
+    fd = float((loss(shift(1.0)) - loss(shift(-1.0))) / (2 * eps))
+  # The linear spline's log-det is piecewise constant in x: the difference moves
+  # samples across bin edges, so it is only close.
+  tol = 0.2 if kind == "linear_spline" else 1e-3
+  assert abs(fd - ad) < tol * abs(ad) + 1e-4
 
 
 @pytest.mark.parametrize("kind", FLOW_KINDS)
@@ -336,7 +360,7 @@ def _spline(kind, params, bound):
   return rq_spline(params, bound)
 
 
-_SPLINE_PARAMS = {"linear_spline": 6, "quadratic_spline": 13, "rq_spline": 19}
+_SPLINE_PARAMS = {"linear_spline": 6, "quadratic_spline": 13, "rq_spline": 17}
 
 
 N_SCALAR = 24  # points per scalar-spline call (fixed: one compile per kind)
@@ -355,7 +379,9 @@ def _scalar_checks(kind):
       kx = jnp.arange(params.shape[-1] + 1) / params.shape[-1]
       ky = jnp.concatenate([jnp.zeros(1), jnp.cumsum(_bin_masses(params))])
     else:
-      spline = distrax.RationalQuadraticSpline(params, -1.0, 1.0, "identity")
+      # the knots depend on the widths and heights only: any two edge slopes do
+      spline = distrax.RationalQuadraticSpline(jnp.pad(params, (0, 2)), -1.0, 1.0,
+                                               "identity")
       kx, ky = (spline.x_pos + 1) / 2, (spline.y_pos + 1) / 2
     return bound * (2 * kx - 1), bound * (2 * ky - 1)
 
@@ -440,6 +466,45 @@ def test_scalar_spline_gradients_finite_at_knots(kind):
   out = run(params, jnp.asarray(pts), b)
   for leaf in jax.tree.leaves((out["grads_fwd"], out["grads_inv"])):
     assert np.all(np.isfinite(leaf)), kind
+
+
+def test_rq_spline_equals_distrax_with_any_edge_slopes():
+  """rq_spline's 3K - 1 parameters give distrax's spline with 3K + 1 exactly,
+  whatever the two edge slopes (offsets 2K and 3K) that boundary_slopes='identity'
+  overwrites; and legacy_edge_slope_columns deletes exactly those from a flat
+  (D * (3K + 1),) conditioner output."""
+  k, dim, b = 6, 3, 2.5
+  rng = np.random.default_rng(5)
+  # four copies of one parameter set that differ in the edge slopes only
+  full = np.repeat(rng.normal(0, 1.5, (1, N_SCALAR, 3 * k + 1)), 4, 0)
+  full[1:, :, [2 * k, 3 * k]] = rng.normal(0, 50.0, (3, N_SCALAR, 2))  # anything
+  full = full.astype(np.float32)
+  x = np.repeat(rng.uniform(-1.5 * b, 1.5 * b, (1, N_SCALAR)), 4, 0).astype(np.float32)
+
+  @jax.jit
+  def both(full, x):
+    ref = distrax.Chain([distrax.ScalarAffine(0.0, b),
+                         distrax.RationalQuadraticSpline(full, -1.0, 1.0, "identity"),
+                         distrax.ScalarAffine(0.0, 1.0 / b)])
+    ours = rq_spline(jnp.delete(full, np.array([2 * k, 3 * k]), axis=-1), b)
+    return (ref.forward_and_log_det(x), ours.forward_and_log_det(x),
+            ref.inverse_and_log_det(x), ours.inverse_and_log_det(x))
+
+  ref_f, ours_f, ref_i, ours_i = both(full, x)
+  for a, c in zip(ref_f + ref_i, ours_f + ours_i):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+  # distrax itself ignores them: all four copies map alike
+  for out in ref_f + ref_i:
+    for i in range(1, 4):
+      np.testing.assert_array_equal(np.asarray(out[i]), np.asarray(out[0]))
+  flat = rng.normal(size=(7, dim * (3 * k + 1))).astype(np.float32)
+  per_dim = np.delete(flat.reshape(7, dim, 3 * k + 1), [2 * k, 3 * k], axis=-1)
+  cols = legacy_edge_slope_columns(dim, k)
+  assert cols.shape == (2 * dim,)
+  np.testing.assert_array_equal(np.delete(flat, cols, axis=-1),
+                                per_dim.reshape(7, -1))
+  with pytest.raises(ValueError, match="3K - 1 parameters per dimension, got 19"):
+    rq_spline(jnp.zeros((3 * k + 1,)), b)
 
 
 def _quadratic_reference(params, t):

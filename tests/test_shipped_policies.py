@@ -43,6 +43,27 @@ def test_shipped_policy_top_samples_succeed(name):
     assert np.mean(success) >= MIN_TOP10[name], f"{name}: top-10 by surrogate succeeded {np.mean(success):.2f}"
 
 
+# Samples (4096 drawn with key 0, the first 256 kept) with their log-densities, and the
+# log-densities at 256 points uniform in the box, of the shipped policies as the code wrote them before the rq-spline conditioner dropped the two edge
+# slopes per dimension that distrax ignores; the checkpoints were converted by deleting
+# exactly those output columns (flows.rq_spline.legacy_edge_slope_columns), so the
+# policies must reproduce these to float32 round-off (they did bitwise on the CPU).
+REFERENCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "shipped_policy_samples.npz")
+
+
+@pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policy_reproduces_its_recorded_samples(name):
+    ref = np.load(REFERENCE)
+    _, built, state = load_run(os.path.join(MODELS, name))
+    x, log_p = jax.jit(built.flow.sample_and_log_prob, static_argnums=2)(state.flow_params, jax.random.key(0), 4096)
+    np.testing.assert_allclose(np.asarray(x)[:256], ref[f"{name}_x"], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(log_p)[:256], ref[f"{name}_log_p"], rtol=1e-5, atol=1e-4)
+    # log_prob (the inverse pass) at 256 points drawn uniformly in the box
+    lp = jax.jit(built.flow.log_prob)(state.flow_params, ref[f"{name}_points"])
+    np.testing.assert_allclose(np.asarray(lp), ref[f"{name}_points_log_p"], rtol=1e-5, atol=1e-4)
+
+
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
 def test_sample_script_reevaluates_a_shipped_policy_in_plain_mujoco(tmp_path):
     from experiments.sample import sample
