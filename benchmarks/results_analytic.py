@@ -34,8 +34,10 @@ Budget: the thesis's 10,000 epochs × 2,000 samples unless ``--time_scale`` (sca
 every epoch count: epochs and decay lengths) or ``--batch`` say otherwise; ``--quick``
 is time_scale 0.1, batch 500, seeds 0,1, small evaluation. The yardsticks
 (``trainer.evaluate``: METHOD.md §6, against q̃^(1/α_end)) are taken every
-``--eval_every`` epochs and at the end. Writes ``<out_dir>/<group>.json`` (with
-``--variants``: ``<group>-<variant>[-<variant>...].json``; rows per
+``--eval_every`` epochs and at the end; for the mixtures each record also holds the
+earlier ``coverage_of_hits`` and the per-component ``assignment_counts`` of its
+``eval_samples`` samples, from which both coverages recompute exactly. Writes
+``<out_dir>/<group>.json`` (with ``--variants``: ``<group>-<variant>[-<variant>...].json``; rows per
 configuration, curves, wall times, device, budget) and prints a markdown table per
 group; the numbers go into benchmarks/results_analytic.md.
 """
@@ -94,7 +96,7 @@ class Experiment:
     variants: Sequence[Variant] = (Variant("method"),)
     epochs: int = 10000
     seeds: Sequence[int] = (0, 1, 2, 3)
-    columns: Sequence[str] = ("coverage", "precision", "emc", "mmd2", "forward_kl")
+    columns: Sequence[str] = ("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "forward_kl")
 
 
 _COMMON = dict(pretrain_steps=2000, buffer_size=256, inner_iters=12)
@@ -237,7 +239,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         config=_GMM, hyper=dict(alpha_start=0.9, alpha_end=0.5, decay_epochs=4000.0, beta=5.0),
         variants=(Variant("reuse"), Variant("fresh", config=dict(fresh_inner_samples=True)),
                   Variant("fresh_equal_evaluations", config=dict(fresh_inner_samples=True), split_batch=True)),
-        seeds=(0, 1), columns=("coverage", "precision", "emc", "mmd2", "surrogate_mse")),
+        seeds=(0, 1), columns=("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "surrogate_mse")),
 }
 
 # The issue's groups; ``--experiments=all`` runs these.
@@ -372,7 +374,7 @@ def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, s
         t_train += dt
         ev = jax.device_get(runner.evaluate(states, eval_keys, eval_samples))
         means = {k: np.asarray(v)[:n].mean(axis=1) for k, v in jax.device_get(metrics).items()}
-        point = {k: [float(x) for x in np.asarray(v)[:n]] for k, v in ev.items()}
+        point = {k: np.asarray(v, np.float64)[:n].tolist() for k, v in ev.items()}  # assignment_counts: (n, K)
         point.update({f"train_{k}": [float(x) for x in v] for k, v in means.items()
                       if k in ("reward_mean", "sigma", "surrogate_mse", "entropy", "loss")})
         point["epoch"] = done

@@ -222,7 +222,7 @@ def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
     rows = []
     for g, label in enumerate(grid.labels):
         row = dict(config=g, **label)
-        row.update({k: float(np.asarray(v[g])) for k, v in final.items()})
+        row.update({k: np.asarray(v[g], np.float64).tolist() for k, v in final.items()})  # counts: lists
         rows.append(row)
     swept = [k for k in grid.labels[0] if k != "seed"]
     columns = ["config", "seed", *swept, *[k for k in TABLE_KEYS if k in final]]

@@ -74,7 +74,8 @@ def _keep_records_upto(path: str, epoch: int) -> None:
 
 
 def _scalars(tree) -> dict:
-    return {k: float(np.asarray(v)) for k, v in tree.items()}
+    """Floats, and lists for the array entries (a mixture's assignment_counts)."""
+    return {k: np.asarray(v, np.float64).tolist() for k, v in tree.items()}
 
 
 def _chunk_record(metrics: dict, epoch: int) -> dict:

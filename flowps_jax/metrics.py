@@ -4,11 +4,13 @@ Mixture targets with K equal components (means mu_k, tempered covariances S_k):
   * assignment: sample x goes to the component with the smallest squared Mahalanobis
     distance d_k^2 = (x - mu_k)^T S_k^-1 (x - mu_k), provided d_k^2 < 9.21 (the 99% quantile
     of chi^2 with 2 degrees of freedom, -2 ln 0.01); otherwise it is a miss;
-  * precision = share of assigned samples among all samples;
-  * coverage = share of components that receive at least half their fair share of the
-    *assigned* samples, count_k >= n_assigned / (2K).  (Relative to the hits, so coverage
-    says which modes were found and precision how much mass lands in modes; the two stay
-    independent.  0 when nothing is assigned);
+  * precision = share of assigned samples among all s samples;
+  * coverage = share of components that receive at least half their fair share of *all*
+    s samples, count_k >= s / (2K) (misses count in s: a uniform policy covers nothing);
+  * coverage_of_hits, the rule of earlier results: the same share relative to the
+    assigned samples, count_k >= n_assigned / (2K) (0 when nothing is assigned).  It
+    ignores the misses, so a policy that spreads over the whole box scores 1.0 on it;
+    kept to compare with numbers reported under it;
   * EMC = H(count / n_assigned) / log K, the entropy of the assignment histogram (0 when
     nothing is assigned);
   * MMD^2 with the RBF kernel k(x, y) = exp(-||x - y||^2 / (2 h^2)), h the median pairwise
@@ -36,6 +38,7 @@ __all__ = [
     "assignment_counts",
     "precision",
     "coverage",
+    "coverage_of_hits",
     "emc",
     "mixture_yardsticks",
     "median_bandwidth",
@@ -87,12 +90,25 @@ def precision(assign: Array) -> Array:
     return jnp.mean((assign >= 0).astype(jnp.float32))
 
 
-def coverage(counts: Array) -> Array:
-    """Share of the K components with count_k >= sum(counts) / (2K); 0 if no sample is assigned."""
+def coverage(counts: Array, num_samples: int | Array) -> Array:
+    """Share of the K components with count_k >= s / (2K), s = ``num_samples`` (METHOD §6).
+
+    counts: (K,) assignment histogram of s samples (misses not in it, but in s).
+    0 when s = 0.
+    """
     num = counts.shape[0]
-    total = jnp.sum(counts)
-    covered = jnp.mean((counts >= total / (2.0 * num)).astype(jnp.float32))
-    return jnp.where(total > 0, covered, 0.0)
+    s = jnp.asarray(num_samples, jnp.float32)
+    covered = jnp.mean((counts >= s / (2.0 * num)).astype(jnp.float32))
+    return jnp.where(s > 0, covered, 0.0)
+
+
+def coverage_of_hits(counts: Array) -> Array:
+    """Share of the K components with count_k >= sum(counts) / (2K); 0 if no sample is assigned.
+
+    The rule of earlier results (relative to the assigned samples only); ``coverage`` is
+    METHOD's.
+    """
+    return coverage(counts, jnp.sum(counts))
 
 
 def emc(counts: Array) -> Array:
@@ -108,13 +124,17 @@ def emc(counts: Array) -> Array:
 
 def mixture_yardsticks(x: Array, means: Array, precisions: Array,
                        radius_sq: float | Array = CHI2_2D_99) -> dict[str, Array]:
-    """precision, coverage and EMC of samples x (N, D) against a K-component mixture.
+    """precision, coverage, coverage_of_hits and EMC of samples x (N, D) against a K-component mixture.
 
-    ``precisions`` are those of the (tempered) components, (alpha S_k)^-1.
+    ``precisions`` are those of the (tempered) components, (alpha S_k)^-1.  Also returns
+    ``assignment_counts`` (K,), the histogram every other entry is a function of (with
+    N), so that a yardstick can be recomputed exactly from a stored record.
     """
     assign = assign_components(x, means, precisions, radius_sq)
     counts = assignment_counts(assign, means.shape[0])
-    return {"precision": precision(assign), "coverage": coverage(counts), "emc": emc(counts)}
+    return {"precision": precision(assign), "coverage": coverage(counts, x.shape[0]),
+            "coverage_of_hits": coverage_of_hits(counts), "emc": emc(counts),
+            "assignment_counts": counts}
 
 
 def _sq_dists(a: Array, b: Array) -> Array:

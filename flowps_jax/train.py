@@ -267,7 +267,7 @@ class Trainer(NamedTuple):
     init(key, hyper) -> TrainState
     epoch(state, key) -> (TrainState, metrics dict of scalars)
     run_chunk(state, num_epochs) -> (TrainState, metrics dict of (num_epochs,) arrays)
-    evaluate(state, key, num_samples) -> dict of scalars
+    evaluate(state, key, num_samples) -> dict of scalars (mixtures: also the (K,) assignment_counts)
     """
 
     init: Callable[[jax.Array, Hyper], TrainState]
@@ -495,7 +495,9 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
     def evaluate(state: TrainState, key: jax.Array, num_samples: int) -> dict:
         """Yardsticks of the current policy on ``num_samples`` fresh samples (static).
 
-        target.evaluate's dict (against q̃^(1/α_end)) plus: entropy = −mean log p,
+        target.evaluate's dict (against q̃^(1/α_end); for a mixture METHOD's coverage, the
+        earlier coverage_of_hits and the (K,) assignment_counts they come from) plus:
+        entropy = −mean log p,
         reward_mean (non-finite rewards replaced as in training), surrogate_mse of
         f against r / reward_scale on these samples, buffer_fill, alpha, beta, epoch.
         """

@@ -72,20 +72,82 @@ def test_shifted_samples():
 
 
 def test_coverage_and_emc_on_hand_made_histograms():
-    cov, emc = jax.jit(metrics.coverage), jax.jit(metrics.emc)
+    cov, hits, emc = jax.jit(metrics.coverage), jax.jit(metrics.coverage_of_hits), jax.jit(metrics.emc)
     # half the hits in each of two of four components: EMC = log 2 / log 4
     counts = jnp.array([5.0, 5.0, 0.0, 0.0])
-    assert float(cov(counts)) == 0.5 and abs(float(emc(counts)) - 0.5) < 1e-6
+    assert float(cov(counts, 10)) == 0.5 and float(hits(counts)) == 0.5
+    assert abs(float(emc(counts)) - 0.5) < 1e-6
+    # the same hits among 100 samples (90 misses): threshold 100 / 8 = 12.5, nothing covered
+    assert float(cov(counts, 100)) == 0.0 and float(hits(counts)) == 0.5
     # threshold total / (2K) = 21 / 8 = 2.625: counts 10, 10 pass, 1 and 0 fail
     counts = jnp.array([10.0, 10.0, 1.0, 0.0])
-    assert float(cov(counts)) == 0.5
+    assert float(hits(counts)) == 0.5 and float(cov(counts, 21)) == 0.5
+    assert float(cov(counts, 80)) == 0.5 and float(cov(counts, 81)) == 0.0  # threshold 10 / 10.125
     p = np.array([10, 10, 1]) / 21
     assert abs(float(emc(counts)) + (p * np.log(p)).sum() / np.log(4)) < 1e-6
     # exactly at the threshold counts as covered: 3 of 12 total, K = 2 -> threshold 3
-    assert float(cov(jnp.array([9.0, 3.0]))) == 1.0
-    assert float(cov(jnp.zeros(3))) == 0.0 and float(emc(jnp.zeros(3))) == 0.0
+    assert float(hits(jnp.array([9.0, 3.0]))) == 1.0 and float(cov(jnp.array([9.0, 3.0]), 12)) == 1.0
+    assert float(hits(jnp.zeros(3))) == 0.0 and float(cov(jnp.zeros(3), 0)) == 0.0
+    assert float(emc(jnp.zeros(3))) == 0.0
     with pytest.raises(ValueError, match="2 components"):
         metrics.emc(jnp.ones(1))
+
+
+def _gmm():
+    import envs
+
+    target = envs.make_target("gmm", reference_samples=500)
+    means = np.asarray(target.info["means"], np.float32)
+    precs = np.linalg.inv(np.asarray(target.info["covs"], np.float64)).astype(np.float32)
+    return target, means, precs
+
+
+def test_uniform_policy_on_gmm_covers_nothing():
+    """METHOD §6: misses count in s, so a policy spread over the box covers 0 of 6.
+
+    The earlier rule, relative to the hits, gives it 1.0 (each mode holds about 1/6 of the
+    few hits)."""
+    target, _, _ = _gmm()
+    x = jax.random.uniform(jax.random.key(0), (6000, 2), minval=target.low, maxval=target.high)
+    log_u = -float(np.log(np.prod(target.high - target.low)))
+    out = jax.jit(target.evaluate, static_argnums=2)(jax.random.key(1), x, lambda y: jnp.full(y.shape[:1], log_u), 0.5)
+    counts = np.asarray(out["assignment_counts"])
+    assert counts.shape == (6,) and 0 < counts.sum() < 0.1 * 6000
+    assert float(out["coverage"]) == 0.0
+    assert float(out["coverage_of_hits"]) == 1.0
+    assert abs(float(out["precision"]) - counts.sum() / 6000) < 1e-7
+
+
+def _at_means(means, per_mode, misses):
+    """per_mode[k] samples exactly at mean k, then ``misses`` samples far outside every mode."""
+    x = np.concatenate([np.repeat(means[k:k + 1], n, 0) for k, n in enumerate(per_mode)]
+                       + [np.full((misses, 2), 50.0, np.float32)])
+    return x.astype(np.float32)
+
+
+def test_coverage_with_every_mode_at_its_fair_share_and_at_the_threshold():
+    _, means, precs = _gmm()
+    # every mode at exactly 1/K of the samples: 6 of 6, precision 1
+    out = yardsticks(_at_means(means, [100] * 6, 0), means, precs / 0.5)
+    assert float(out["coverage"]) == 1.0 and float(out["precision"]) == 1.0
+    np.testing.assert_array_equal(np.asarray(out["assignment_counts"]), [100.0] * 6)
+    # s = 1200, threshold s / (2K) = 100: a mode with 100 is covered, one with 99 is not;
+    # 320 misses, which the earlier rule ignores (its threshold is 880 / 12 = 73.3)
+    per_mode = [100, 99, 200, 200, 140, 141]
+    x = _at_means(means, per_mode, 1200 - sum(per_mode))
+    out = yardsticks(x, means, precs / 0.5)
+    np.testing.assert_array_equal(np.asarray(out["assignment_counts"]), per_mode)
+    assert float(out["coverage"]) == pytest.approx(5 / 6, abs=1e-7)
+    assert float(out["coverage_of_hits"]) == 1.0
+    # one sample fewer anywhere lowers the threshold below 99.5: every mode covered
+    out = yardsticks(x[:-1], means, precs / 0.5)
+    assert float(out["coverage"]) == pytest.approx(5 / 6, abs=1e-7)  # 99 < 1199 / 12 = 99.92
+    out = yardsticks(x[:-13], means, precs / 0.5)
+    assert float(out["coverage"]) == 1.0  # 99 >= 1187 / 12 = 98.92
+    # traced s: coverage under vmap and jit agrees with the static one
+    counts = jnp.asarray(per_mode, jnp.float32)
+    batched = jax.jit(jax.vmap(metrics.coverage, (None, 0)))(counts, jnp.array([1200.0, 1188.0, 1189.0]))
+    np.testing.assert_allclose(np.asarray(batched), [5 / 6, 1.0, 5 / 6], atol=1e-7)
 
 
 def _np_mmd2_unbiased(x, y, h):

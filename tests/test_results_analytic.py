@@ -56,6 +56,12 @@ def test_tiny_group_writes_rows_curves_and_table(tmp_path, monkeypatch):
     for r in rows:
         assert r["epoch"] == 20 and r["reward_evaluations"] == 20 * 32
         assert 0.0 <= r["coverage"] <= 1.0 and 0.0 <= r["precision"] <= 1.0
+        # both coverages recompute from the recorded counts of the 64 evaluation samples
+        counts = np.asarray(r["assignment_counts"])
+        assert counts.shape == (6,) and counts.sum() == pytest.approx(64 * r["precision"], abs=1e-4)
+        assert r["coverage"] == pytest.approx(np.mean(counts >= 64 / 12), abs=1e-7)
+        hits = np.mean(counts >= counts.sum() / 12) if counts.sum() else 0.0
+        assert r["coverage_of_hits"] == pytest.approx(hits, abs=1e-7)
     assert [c["epoch"] for c in saved["programs"][0]["curves"]] == [10, 20]
     table = [ln for ln in "\n".join(lines).splitlines() if ln.startswith("| tempered_weights")]
     assert len(table) == 4

@@ -216,9 +216,14 @@ def test_mixture_evaluate_on_exact_tempered_samples(name):
         kl_ref = 0.0
     evaluate = jax.jit(target.evaluate, static_argnums=2)
     out = evaluate(jax.random.key(8), x, log_p, jnp.float32(alpha))
-    assert set(out) == {"coverage", "precision", "emc", "mmd2", "forward_kl"}
+    assert set(out) == {"coverage", "coverage_of_hits", "precision", "emc", "mmd2", "forward_kl",
+                        "assignment_counts"}
+    counts = out.pop("assignment_counts")
+    num = target.info["num_components"]
+    assert counts.shape == (num,) and counts.dtype == jnp.float32
     assert all(v.shape == () and v.dtype == jnp.float32 for v in out.values())
-    assert float(out["coverage"]) == 1.0
+    assert float(out["coverage"]) == 1.0 and float(out["coverage_of_hits"]) == 1.0
+    assert float(jnp.sum(counts)) == pytest.approx(x.shape[0] * float(out["precision"]), abs=1e-3)
     assert abs(float(out["precision"]) - 0.99) < 0.02
     assert float(out["emc"]) > 0.97
     assert abs(float(out["mmd2"])) < 5e-3
