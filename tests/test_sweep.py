@@ -62,7 +62,7 @@ for g, row in enumerate(rows):
     ev = evaluate(s, jax.random.fold_in(s.key, 1), 64)
     mine = jax.tree.leaves(s.flow_params)
     param_diff = max(param_diff, max(float(np.max(np.abs(a[g] - np.asarray(b)))) for a, b in zip(sharded, mine)))
-    eval_diff = max(eval_diff, max(abs(float(ev[k]) - row[k]) for k in ev))
+    eval_diff = max(eval_diff, max(float(np.max(np.abs(np.asarray(ev[k]) - np.asarray(row[k])))) for k in ev))
 print(json.dumps(dict(devices=jax.device_count(), param_diff=param_diff, eval_diff=eval_diff)))
 """ % _CFG
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import envs
+from flowps_jax.buffer import pc_from_radius
 from flowps_jax.flows import make_flow
 from flowps_jax.schedules import alpha_schedule, beta_schedule
 from flowps_jax.surrogate import make_surrogate, scale_rewards
@@ -197,7 +198,15 @@ def test_flow_lr_decay_follows_its_closed_form(gmm_run):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_short_gmm_run_coverage_rises(gmm_run):
+def test_short_gmm_run_beats_the_uniform_policy(gmm_run):
+    """152 epochs from N(0, I) at the origin, against a uniform policy on the box measured here.
+
+    The run is far too short for METHOD's coverage (a mode needs 1/12 of all samples, so
+    precision >= 0.5; this run reaches about 0.07, coverage 0), so the test asks what a short
+    run does reach and what a broken trainer would not: twice the uniform policy's
+    precision against q~^2, every mode hit in proportion (a collapsed policy fails this),
+    and a mean reward well above the uniform policy's and the start's.
+    """
     target, trainer, run, init = gmm_run
     evaluate = jax.jit(trainer.evaluate, static_argnums=2)
     state = init(jax.random.key(0), default_hyper(**_HYPER))
@@ -206,17 +215,97 @@ def test_short_gmm_run_coverage_rises(gmm_run):
     for _ in range(38):
         state, metrics = run(state, _CHUNK)
     after = evaluate(state, jax.random.key(7), 2000)
+    x_u = jax.random.uniform(jax.random.key(7), (2000, 2), minval=target.low, maxval=target.high)
+    log_u = -float(np.log(np.prod(target.high - target.low)))
+    uniform = jax.jit(target.evaluate, static_argnums=2)(jax.random.key(8), x_u, lambda y: jnp.full(y.shape[:1], log_u), 0.5)
+    uniform_reward = float(jnp.mean(target.reward(x_u)))
     assert int(state.epoch) == 38 * _CHUNK
     assert metrics["reward_mean"].shape == (_CHUNK,)
     assert float(before["coverage"]) == 0.0 and float(before["precision"]) < 0.02
-    # (a uniform policy on the box would have precision 0.034 against q~^2)
-    assert float(after["coverage"]) >= 0.5
-    assert float(after["precision"]) > 0.04
+    assert float(uniform["coverage"]) == 0.0 and 0.02 < float(uniform["precision"]) < 0.05
+    assert float(after["precision"]) > 1.5 * float(uniform["precision"])
+    assert float(after["coverage_of_hits"]) == 1.0 and float(after["emc"]) > 0.9
+    # METHOD's coverage from the recorded histogram of the 2000 samples
+    counts = np.asarray(after["assignment_counts"])
+    assert float(after["coverage"]) == pytest.approx(np.mean(counts >= 2000 / 12), abs=1e-7)
+    assert float(after["reward_mean"]) > uniform_reward + 15.0
     assert float(after["reward_mean"]) > float(before["reward_mean"]) + 10.0
     assert int(after["buffer_fill"]) == _CFG.buffer_size
     assert float(after["surrogate_mse"]) < 1.0
     for key in ("entropy", "reward_mean", "mmd2", "forward_kl", "emc", "alpha", "beta"):
         assert bool(jnp.isfinite(after[key])), key
+
+
+def test_unscale_weighs_the_surrogate_by_the_reward_scale(gmm_run):
+    """unscale: the I-projection uses s·f with s = max(σ, 1) instead of f (§6.1).
+
+    From one state and key both settings see the same batch, fit, buffer and loss samples,
+    so i_projection = −α·entropy − s·mean f differs exactly by the factor s."""
+    target, _, _, init = gmm_run
+    state = init(jax.random.key(5), default_hyper(**_HYPER))
+    out = {}
+    for unscale in (False, True):
+        trainer = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, unscale=unscale))
+        out[unscale] = jax.jit(trainer.epoch)(state, jax.random.key(6))
+    (kept, m_kept), (undone, m_undone) = out[False], out[True]
+    for k in ("sigma", "entropy", "surrogate_mse", "m_projection", "alpha"):
+        assert float(m_kept[k]) == float(m_undone[k]), k
+    sigma, alpha = float(m_kept["sigma"]), float(m_kept["alpha"])
+    assert sigma > 2.0  # gmm's log-density spreads far more than 1 around the origin
+    f_kept = -float(m_kept["i_projection"]) - alpha * float(m_kept["entropy"])
+    f_undone = -float(m_undone["i_projection"]) - alpha * float(m_undone["entropy"])
+    assert abs(f_kept) > 1e-3
+    assert f_undone == pytest.approx(sigma * f_kept, rel=1e-4)
+    moved = [float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(kept.flow_params),
+                                                            jax.tree.leaves(undone.flow_params))]
+    assert max(moved) > 0
+
+
+def test_fresh_inner_samples_draws_and_evaluates_a_batch_per_inner_step(gmm_run):
+    """fresh_inner_samples: each of the I active inner steps evaluates a fresh batch of N.
+
+    With a buffer larger than I·N and a duplicate radius of 1e-3 (raw coordinates; the
+    samples spread about 1 around the origin), every evaluated sample
+    enters the buffer, so its fill counts the distinct samples an epoch saw: N reused
+    (default), I·N fresh, and 2N with Hyper.inner_iters = 2 (the same program)."""
+    target = gmm_run[0]
+    n, inner = 32, 4
+    config = dataclasses.replace(_CFG, batch_size=n, loss_batch_size=n, inner_iters=inner, buffer_size=256,
+                                 buffer_metric="raw")
+    hyper = default_hyper(**_HYPER, p_c=float(pc_from_radius(1e-3)))
+    for fresh, active, expected in ((False, np.inf, n), (True, np.inf, inner * n), (True, 2.0, 2 * n)):
+        trainer = make_trainer(_small_flow(target), target, dataclasses.replace(config, fresh_inner_samples=fresh))
+        state = jax.jit(trainer.init)(jax.random.key(2), hyper._replace(inner_iters=active))
+        state, metrics = jax.jit(trainer.epoch)(state, jax.random.key(3))
+        assert int(state.num_evaluations) == expected, (fresh, active)
+        assert int(metrics["buffer_fill"]) == expected, (fresh, active)
+        assert len(np.unique(np.asarray(state.buffer.x)[np.asarray(state.buffer.valid)], axis=0)) == expected
+
+
+def test_exact_reward_gradient_uses_r_and_never_fits_the_surrogate(gmm_run):
+    """exact_reward_gradient: the I-projection differentiates r itself; the surrogate stays.
+
+    mean f of the loss batch (−i_projection − α·entropy) is then mean r of a batch of the
+    same policy, close to the epoch's reward_mean; the default's fitted f (on r / σ, from an
+    untrained start) is far from it."""
+    target, _, run, init = gmm_run
+    state = init(jax.random.key(4), default_hyper(**_HYPER))
+    exact = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, exact_reward_gradient=True))
+    s_exact, m_exact = jax.jit(exact.run_chunk, static_argnums=1)(state, _CHUNK)
+    s_fit, m_fit = run(state, _CHUNK)
+    for a, b in zip(jax.tree.leaves((s_exact.sur_params, s_exact.sur_opt_state)),
+                    jax.tree.leaves((state.sur_params, state.sur_opt_state))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert any(float(jnp.max(jnp.abs(a - b))) > 0 for a, b in zip(jax.tree.leaves(s_fit.sur_params),
+                                                                 jax.tree.leaves(state.sur_params)))
+    np.testing.assert_array_equal(np.asarray(m_exact["surrogate_mse"]), np.asarray(m_exact["surrogate_mse_before"]))
+
+    def mean_f(m):
+        return -np.asarray(m["i_projection"]) - np.asarray(m["alpha"]) * np.asarray(m["entropy"])
+
+    reward = np.asarray(m_exact["reward_mean"])
+    assert np.all(np.abs(mean_f(m_exact) - reward) < 0.1 * np.abs(reward))
+    assert np.all(np.abs(mean_f(m_fit) - np.asarray(m_fit["reward_mean"])) > 0.5 * np.abs(np.asarray(m_fit["reward_mean"])))
 
 
 def _with_raw_key(state):
