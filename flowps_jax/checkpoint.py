@@ -255,8 +255,8 @@ def _legacy_hint(names: tuple[str, ...], got: tuple, want: tuple) -> str:
     bins = (want[-1] // dim + 1) // 3
     return (f": an rq-spline flow saved with the earlier {3 * bins + 1} conditioner outputs per dimension, "
             f"{3 * bins - 1} now (the two unused edge slopes were dropped); delete the columns "
-            f"flows.rq_spline.legacy_edge_slope_columns({dim}, {bins}) of that layer (and of its optimiser "
-            f"moments) or train again")
+            f"legacy_edge_slope_columns({dim}, {bins}) of flowps_jax/flows/rq_spline.py from that layer "
+            f"(and its optimiser moments) or train again")
 
 
 def _abstract(leaf: Any) -> jax.ShapeDtypeStruct:

@@ -44,10 +44,11 @@ def test_shipped_policy_top_samples_succeed(name):
 
 
 # Samples (4096 drawn with key 0, the first 256 kept) with their log-densities, and the
-# log-densities at 256 points uniform in the box, of the shipped policies as the code wrote them before the rq-spline conditioner dropped the two edge
-# slopes per dimension that distrax ignores; the checkpoints were converted by deleting
-# exactly those output columns (flows.rq_spline.legacy_edge_slope_columns), so the
-# policies must reproduce these to float32 round-off (they did bitwise on the CPU).
+# log-densities at 256 points uniform in the box, of the shipped policies as the code
+# wrote them before the rq-spline conditioner dropped the two edge slopes per dimension
+# that distrax ignores; the checkpoints were converted by deleting exactly those output
+# columns (legacy_edge_slope_columns in flowps_jax/flows/rq_spline.py), so the policies
+# must reproduce these to float32 round-off (they did bitwise on the CPU).
 REFERENCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "shipped_policy_samples.npz")
 
 

@@ -217,7 +217,8 @@ def test_short_gmm_run_beats_the_uniform_policy(gmm_run):
     after = evaluate(state, jax.random.key(7), 2000)
     x_u = jax.random.uniform(jax.random.key(7), (2000, 2), minval=target.low, maxval=target.high)
     log_u = -float(np.log(np.prod(target.high - target.low)))
-    uniform = jax.jit(target.evaluate, static_argnums=2)(jax.random.key(8), x_u, lambda y: jnp.full(y.shape[:1], log_u), 0.5)
+    uniform = jax.jit(target.evaluate, static_argnums=2)(
+        jax.random.key(8), x_u, lambda y: jnp.full(y.shape[:1], log_u), 0.5)
     uniform_reward = float(jnp.mean(target.reward(x_u)))
     assert int(state.epoch) == 38 * _CHUNK
     assert metrics["reward_mean"].shape == (_CHUNK,)
@@ -305,7 +306,8 @@ def test_exact_reward_gradient_uses_r_and_never_fits_the_surrogate(gmm_run):
 
     reward = np.asarray(m_exact["reward_mean"])
     assert np.all(np.abs(mean_f(m_exact) - reward) < 0.1 * np.abs(reward))
-    assert np.all(np.abs(mean_f(m_fit) - np.asarray(m_fit["reward_mean"])) > 0.5 * np.abs(np.asarray(m_fit["reward_mean"])))
+    fit_reward = np.asarray(m_fit["reward_mean"])
+    assert np.all(np.abs(mean_f(m_fit) - fit_reward) > 0.5 * np.abs(fit_reward))
 
 
 def _with_raw_key(state):
