@@ -45,7 +45,7 @@ from flowps_jax import sweep as sweep_lib
 
 __all__ = ["sweep", "parse_grid", "preset_config", "write_table", "main"]
 
-TABLE_KEYS = ("coverage", "precision", "emc", "mmd2", "forward_kl", "success_rate", "branch_share",
+TABLE_KEYS = ("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "forward_kl", "success_rate", "branch_share",
               "reward_mean", "entropy", "surrogate_mse", "buffer_fill")
 
 

@@ -213,8 +213,8 @@ def train(cfg: configs.RunConfig, workdir: str | None = None, *, progress: bool 
     bar.close()
     final = finish(workdir, cfg, built, state, wall_s=time.time() - t0)
     log(f"{workdir}: epoch {final['epoch']}: " + ", ".join(
-        f"{k}={final[k]:.4g}" for k in ("coverage", "precision", "emc", "mmd2", "forward_kl", "success_rate",
-                                         "reward_mean", "entropy") if k in final))
+        f"{k}={final[k]:.4g}" for k in ("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "forward_kl",
+                                         "success_rate", "reward_mean", "entropy") if k in final))
     return final
 
 

@@ -28,6 +28,7 @@ from typing import Any, Iterable, Mapping
 
 import jax
 import orbax.checkpoint as ocp
+from etils import epath
 
 __all__ = [
     "CheckpointError",
@@ -199,8 +200,8 @@ class Checkpointer:
         that fails is left to the restore itself to report.
         """
         try:
-            stored = ocp.StandardCheckpointer().metadata(os.path.join(self.directory, str(step), STATE))
-            stored = getattr(getattr(stored, "item_metadata", stored), "tree", stored)
+            path = epath.Path(os.path.join(self.directory, str(step), STATE))
+            stored = getattr(ocp.StandardCheckpointHandler().metadata(path), "tree", None)
             stored = {_path_names(p): tuple(m.shape) for p, m in jax.tree_util.tree_flatten_with_path(stored)[0]
                       if hasattr(m, "shape")}
         except Exception:  # an unreadable checkpoint: the restore names it
