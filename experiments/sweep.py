@@ -78,9 +78,9 @@ from flowps_jax import sweep as sweep_lib
 
 __all__ = ["sweep", "export_config", "parse_grid", "preset_config", "write_table", "main"]
 
-TABLE_KEYS = ("coverage", "precision", "emc", "mmd2", "forward_kl", "success_rate", "branch_share",
-              "num_yaw_modes", "top_k_retry_success", "top_k_all_retries", "mean_lift", "reward_mean",
-              "entropy", "surrogate_mse", "buffer_fill")
+TABLE_KEYS = ("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "forward_kl", "success_rate",
+              "branch_share", "num_yaw_modes", "top_k_retry_success", "top_k_all_retries", "mean_lift",
+              "reward_mean", "entropy", "surrogate_mse", "buffer_fill")
 
 # the moment the script started: --stop_after_s counts from here
 _STARTED = time.monotonic()
@@ -338,7 +338,7 @@ def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
     rows = []
     for g, label in enumerate(grid.labels):
         row = dict(config=g, **label)
-        row.update({k: float(v[g]) for k, v in final.items()})
+        row.update({k: np.asarray(v[g], np.float64).tolist() for k, v in final.items()})  # counts: lists
         rows.append(row)
     swept = [k for k in grid.labels[0] if k != "seed"]
     columns = ["config", "seed", *swept, *[k for k in TABLE_KEYS if k in final]]

@@ -80,7 +80,8 @@ def _keep_records_upto(path: str, epoch: int) -> None:
 
 
 def _scalars(tree) -> dict:
-    return {k: float(np.asarray(v)) for k, v in tree.items()}
+    """Floats, and lists for the array entries (a mixture's assignment_counts)."""
+    return {k: np.asarray(v, np.float64).tolist() for k, v in tree.items()}
 
 
 def _chunk_record(metrics: dict, epoch: int) -> dict:
@@ -218,8 +219,8 @@ def train(cfg: configs.RunConfig, workdir: str | None = None, *, progress: bool 
     bar.close()
     final = finish(workdir, cfg, built, state, wall_s=time.time() - t0)
     log(f"{workdir}: epoch {final['epoch']}: " + ", ".join(
-        f"{k}={final[k]:.4g}" for k in ("coverage", "precision", "emc", "mmd2", "forward_kl", "success_rate",
-                                         "reward_mean", "entropy") if k in final))
+        f"{k}={final[k]:.4g}" for k in ("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "forward_kl",
+                                         "success_rate", "reward_mean", "entropy") if k in final))
     return final
 
 
