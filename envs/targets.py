@@ -84,7 +84,9 @@ class Target:
       reward: x (N, D) -> (N,) float32, r(x) = log q~(x); pure, batched, jittable.
       evaluate: (key, x (S, D), log_prob_fn, alpha) -> dict of float32 scalars, the
         yardsticks of METHOD §6 against the tempered target q~^(1/alpha); jittable with
-        alpha traced.  ``log_prob_fn`` maps (M, D) -> (M,), the policy's log-density.
+        alpha traced (mixtures also return the (K,) ``assignment_counts`` that
+        ``coverage`` and ``coverage_of_hits`` come from).  ``log_prob_fn`` maps (M, D) ->
+        (M,), the policy's log-density.
       log_prob: exact normalised log-density (mixtures only; evaluation only).
       sample: (key, n) -> (n, D) exact sampler (mixtures only; evaluation only).
       info: extra facts (means, covariances, success radius, tempered reference
