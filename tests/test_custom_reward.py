@@ -47,7 +47,11 @@ def test_readme_example_moves_mass_to_the_peak(readme):
     peak, flow, target = ns["PEAK"], ns["flow"], ns["target"]
     before = _near_peak(flow, ns["state"].flow_params, peak)
     after = _near_peak(flow, ns["trained"].flow_params, peak)
-    assert 0.04 < before < 0.09  # pre-trained on the uniform: 0.065
+    # Pre-trained towards the uniform (share 0.065). 100 pre-training steps leave it short of
+    # the corners, and the share moves with the backend's round-off: 0.044 on CPU, 0.051 with
+    # TF32-rounded dot inputs. The band tells it from the untrained flow (N(0, I) mapped into
+    # the box: 0.0) and from a trained one (> 0.5 below).
+    assert 0.025 < before < 0.13, before
     assert after > 0.5, (before, after)
     # the example's own print: new candidates of the trained policy
     assert np.mean(np.linalg.norm(np.asarray(ns["x"]) - peak, axis=1) < 0.5) > 0.5
