@@ -283,7 +283,10 @@ def test_grasp_targets(rollout, config):
                      jnp.float32)
     r3 = np.asarray(t3.reward(x3))
     r7, s7, _ = rollout(grasp.expand_grasp3(x3, config))
-    np.testing.assert_array_equal(r3, np.asarray(r7))
+    # The same program on the same actions; on GPU, MJX's scatter-adds are atomics (their
+    # order varies), so two runs agree to round-off (reward ~2.07, an ulp 2.4e-7), not bitwise.
+    # On CPU a 1e-5 shift of px changes these rewards by one ulp: 1e-5 is ~40 ulps of slack.
+    np.testing.assert_allclose(r3, np.asarray(r7), rtol=0, atol=1e-5)
     metrics = t3.evaluate(jax.random.key(0), x3, None, 1.0)
     assert set(metrics) == {"success_rate", "mean_reward", "mean_lift",
                             "start_penetration_rate", "nonfinite_rate", "num_yaw_modes"}
