@@ -22,11 +22,11 @@ LOG_SCALE_BOUND = math.log(10.0)
 
 
 def bounded_log_scale(raw: jax.Array) -> jax.Array:
-  """log-scale in [-log 10, log 10]; 0 at raw = 0."""
-  return LOG_SCALE_BOUND * jnp.tanh(raw)
+    """log-scale in [-log 10, log 10]; 0 at raw = 0."""
+    return LOG_SCALE_BOUND * jnp.tanh(raw)
 
 
 def bounded_affine(params: jax.Array) -> distrax.ScalarAffine:
-  """Scalar affine bijector from params (..., 2) = (shift, raw log-scale)."""
-  return distrax.ScalarAffine(
-      shift=params[..., 0], log_scale=bounded_log_scale(params[..., 1]))
+    """Scalar affine bijector from params (..., 2) = (shift, raw log-scale)."""
+    return distrax.ScalarAffine(
+        shift=params[..., 0], log_scale=bounded_log_scale(params[..., 1]))

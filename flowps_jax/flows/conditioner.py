@@ -22,42 +22,42 @@ import numpy as np
 
 
 class Conditioner(NamedTuple):
-  """Pure functions of a conditioner network.
+    """Pure functions of a conditioner network.
 
-  init(key) -> params          plain dict pytree
-  apply(params, x) -> (..., D, P) from x of shape (..., D)
-  """
+    init(key) -> params          plain dict pytree
+    apply(params, x) -> (..., D, P) from x of shape (..., D)
+    """
 
-  init: Callable[[jax.Array], Any]
-  apply: Callable[[Any, jax.Array], jax.Array]
+    init: Callable[[jax.Array], Any]
+    apply: Callable[[Any, jax.Array], jax.Array]
 
 
 def make_conditioner(dim: int, num_params: int, *, hidden: int, depth: int,
                      input_scale: Sequence[float]) -> Conditioner:
-  """An MLP conditioner with ``depth`` hidden layers of width ``hidden``.
+    """An MLP conditioner with ``depth`` hidden layers of width ``hidden``.
 
-  input_scale: (D,) numbers the input is divided by (the spline bounds).
-  """
-  inv_scale = 1.0 / np.asarray(input_scale, dtype=np.float32)
-  widths = [dim] + [hidden] * depth
+    input_scale: (D,) numbers the input is divided by (the spline bounds).
+    """
+    inv_scale = 1.0 / np.asarray(input_scale, dtype=np.float32)
+    widths = [dim] + [hidden] * depth
 
-  def init(key: jax.Array) -> Any:
-    keys = jax.random.split(key, max(depth, 1))
-    layers = []
-    for i in range(depth):
-      fan_in, fan_out = widths[i], widths[i + 1]
-      w = jax.random.normal(keys[i], (fan_in, fan_out), jnp.float32)
-      layers.append({"w": w / np.sqrt(fan_in),
-                     "b": jnp.zeros((fan_out,), jnp.float32)})
-    out = {"w": jnp.zeros((widths[-1], dim * num_params), jnp.float32),
-           "b": jnp.zeros((dim * num_params,), jnp.float32)}
-    return {"hidden": layers, "out": out}
+    def init(key: jax.Array) -> Any:
+        keys = jax.random.split(key, max(depth, 1))
+        layers = []
+        for i in range(depth):
+            fan_in, fan_out = widths[i], widths[i + 1]
+            w = jax.random.normal(keys[i], (fan_in, fan_out), jnp.float32)
+            layers.append({"w": w / np.sqrt(fan_in),
+                           "b": jnp.zeros((fan_out,), jnp.float32)})
+        out = {"w": jnp.zeros((widths[-1], dim * num_params), jnp.float32),
+               "b": jnp.zeros((dim * num_params,), jnp.float32)}
+        return {"hidden": layers, "out": out}
 
-  def apply(params: Any, x: jax.Array) -> jax.Array:
-    h = x * inv_scale.astype(x.dtype)
-    for layer in params["hidden"]:
-      h = jax.nn.silu(h @ layer["w"] + layer["b"])
-    out = h @ params["out"]["w"] + params["out"]["b"]
-    return out.reshape(x.shape[:-1] + (dim, num_params))
+    def apply(params: Any, x: jax.Array) -> jax.Array:
+        h = x * inv_scale.astype(x.dtype)
+        for layer in params["hidden"]:
+            h = jax.nn.silu(h @ layer["w"] + layer["b"])
+        out = h @ params["out"]["w"] + params["out"]["b"]
+        return out.reshape(x.shape[:-1] + (dim, num_params))
 
-  return Conditioner(init=init, apply=apply)
+    return Conditioner(init=init, apply=apply)

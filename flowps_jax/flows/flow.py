@@ -50,191 +50,191 @@ Params = Any
 
 
 def _transform_factory(kind: str, num_bins: int):
-  """(num_params per dimension, params (..., P), bound -> scalar bijector)."""
-  if kind == "affine":
-    return affine_coupling.NUM_PARAMS, lambda p, b: affine_coupling.bounded_affine(p)
-  if kind == "linear_spline":
-    return linear_spline.num_params(num_bins), linear_spline.LinearSpline
-  if kind == "quadratic_spline":
-    return (quadratic_spline.num_params(num_bins),
-            quadratic_spline.QuadraticSpline)
-  return rq_spline.num_params(num_bins), rq_spline.rq_spline
+    """(num_params per dimension, params (..., P), bound -> scalar bijector)."""
+    if kind == "affine":
+        return affine_coupling.NUM_PARAMS, lambda p, b: affine_coupling.bounded_affine(p)
+    if kind == "linear_spline":
+        return linear_spline.num_params(num_bins), linear_spline.LinearSpline
+    if kind == "quadratic_spline":
+        return (quadratic_spline.num_params(num_bins),
+                quadratic_spline.QuadraticSpline)
+    return rq_spline.num_params(num_bins), rq_spline.rq_spline
 
 
 @dataclasses.dataclass(frozen=True)
 class Flow:
-  """Static description of a flow plus its pure functions (no arrays inside).
+    """Static description of a flow plus its pure functions (no arrays inside).
 
-  init(key) -> params
-  bijector(params) -> distrax.Bijector            base space -> x space
-  distribution(params) -> distrax.Transformed     Transformed(N(0, I_D), bijector)
-  sample_and_log_prob(params, key, n) -> (x (n, D), log_p (n,))  reparameterised
-  log_prob(params, x (..., D)) -> (...,)
-  """
+    init(key) -> params
+    bijector(params) -> distrax.Bijector            base space -> x space
+    distribution(params) -> distrax.Transformed     Transformed(N(0, I_D), bijector)
+    sample_and_log_prob(params, key, n) -> (x (n, D), log_p (n,))  reparameterised
+    log_prob(params, x (..., D)) -> (...,)
+    """
 
-  kind: str
-  dim: int
-  num_layers: int
-  hidden: int
-  num_bins: int
-  bound: tuple[float, ...]
-  depth: int
-  box: tuple[tuple[float, ...], tuple[float, ...]] | None
-  seed: int
-  init: Callable[[jax.Array], Params] = dataclasses.field(repr=False)
-  bijector: Callable[[Params], distrax.Bijector] = dataclasses.field(repr=False)
-  distribution: Callable[[Params], distrax.Distribution] = dataclasses.field(
-      repr=False)
-  sample_and_log_prob: Callable[..., tuple[jax.Array, jax.Array]] = (
-      dataclasses.field(repr=False))
-  log_prob: Callable[[Params, jax.Array], jax.Array] = dataclasses.field(
-      repr=False)
+    kind: str
+    dim: int
+    num_layers: int
+    hidden: int
+    num_bins: int
+    bound: tuple[float, ...]
+    depth: int
+    box: tuple[tuple[float, ...], tuple[float, ...]] | None
+    seed: int
+    init: Callable[[jax.Array], Params] = dataclasses.field(repr=False)
+    bijector: Callable[[Params], distrax.Bijector] = dataclasses.field(repr=False)
+    distribution: Callable[[Params], distrax.Distribution] = dataclasses.field(
+        repr=False)
+    sample_and_log_prob: Callable[..., tuple[jax.Array, jax.Array]] = (
+        dataclasses.field(repr=False))
+    log_prob: Callable[[Params, jax.Array], jax.Array] = dataclasses.field(
+        repr=False)
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:
-  if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-    raise ValueError(f"{name} must be an int, got {name}={value!r}")
-  if value < minimum:
-    raise ValueError(f"{name} must be >= {minimum}, got {name}={value}")
-  return int(value)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an int, got {name}={value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {name}={value}")
+    return int(value)
 
 
 def _check_bound(bound: Any, dim: int) -> np.ndarray:
-  b = np.asarray(bound, dtype=np.float64)
-  if b.ndim > 1 or (b.ndim == 1 and b.shape[0] != dim):
-    raise ValueError(
-        f"bound must be a float or an array of shape ({dim},), got shape "
-        f"{b.shape} (bound={bound!r})")
-  if not np.all(np.isfinite(b)) or not np.all(b > 0):
-    raise ValueError(f"bound must be finite and positive, got bound={bound!r}")
-  return np.broadcast_to(b, (dim,)).copy()
+    b = np.asarray(bound, dtype=np.float64)
+    if b.ndim > 1 or (b.ndim == 1 and b.shape[0] != dim):
+        raise ValueError(
+            f"bound must be a float or an array of shape ({dim},), got shape "
+            f"{b.shape} (bound={bound!r})")
+    if not np.all(np.isfinite(b)) or not np.all(b > 0):
+        raise ValueError(f"bound must be finite and positive, got bound={bound!r}")
+    return np.broadcast_to(b, (dim,)).copy()
 
 
 def _check_box(box: Any, dim: int):
-  try:
-    low, high = box
-  except (TypeError, ValueError):
-    raise ValueError(f"box must be a pair (low, high), got box={box!r}") from None
-  low = np.asarray(low, dtype=np.float64)
-  high = np.asarray(high, dtype=np.float64)
-  if low.shape != (dim,) or high.shape != (dim,):
-    raise ValueError(
-        f"box low and high must have shape ({dim},), got {low.shape} and "
-        f"{high.shape} (box={box!r})")
-  if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))
-          and np.all(high > low)):
-    raise ValueError(f"box needs finite low < high, got box={box!r}")
-  return low, high
+    try:
+        low, high = box
+    except (TypeError, ValueError):
+        raise ValueError(f"box must be a pair (low, high), got box={box!r}") from None
+    low = np.asarray(low, dtype=np.float64)
+    high = np.asarray(high, dtype=np.float64)
+    if low.shape != (dim,) or high.shape != (dim,):
+        raise ValueError(
+            f"box low and high must have shape ({dim},), got {low.shape} and "
+            f"{high.shape} (box={box!r})")
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))
+            and np.all(high > low)):
+        raise ValueError(f"box needs finite low < high, got box={box!r}")
+    return low, high
 
 
 def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
               num_bins: int = 8, bound: Any = 10.0, depth: int = 2,
               box: Any = None, seed: int = 0,
               scan_unroll: int | bool = 1) -> Flow:
-  """Builds a coupling flow on R^dim.
+    """Builds a coupling flow on R^dim.
 
-  Args:
-    kind: one of FLOW_KINDS.
-    dim: D >= 2.
-    num_layers: coupling layers L >= 2 (complementary mask pairs; L = 1 would leave
-      half the dimensions untouched).
-    hidden: width of the conditioner MLP's hidden layers.
-    num_bins: spline bins K >= 2 (ignored by ``affine``).
-    bound: spline half-width b, a float or per-dimension array (D,); also the
-      scale the conditioner input is divided by, and the cube mapped onto ``box``.
-    depth: number of hidden layers of the conditioner MLP (>= 0).
-    box: optional (low, high), arrays (D,): appends x -> (low + high) / 2 +
-      (high - low) / (2 b) * x, mapping [-b, b]^D onto the box.
-    seed: static seed of the masks' random splits and the affine permutations.
-    scan_unroll: ``unroll`` of the layers' ``lax.scan`` (1: one traced layer,
-      compile time flat in num_layers; True: fully unrolled, like a Python loop).
+    Args:
+      kind: one of FLOW_KINDS.
+      dim: D >= 2.
+      num_layers: coupling layers L >= 2 (complementary mask pairs; L = 1 would leave
+        half the dimensions untouched).
+      hidden: width of the conditioner MLP's hidden layers.
+      num_bins: spline bins K >= 2 (ignored by ``affine``).
+      bound: spline half-width b, a float or per-dimension array (D,); also the
+        scale the conditioner input is divided by, and the cube mapped onto ``box``.
+      depth: number of hidden layers of the conditioner MLP (>= 0).
+      box: optional (low, high), arrays (D,): appends x -> (low + high) / 2 +
+        (high - low) / (2 b) * x, mapping [-b, b]^D onto the box.
+      seed: static seed of the masks' random splits and the affine permutations.
+      scan_unroll: ``unroll`` of the layers' ``lax.scan`` (1: one traced layer,
+        compile time flat in num_layers; True: fully unrolled, like a Python loop).
 
-  Raises:
-    ValueError naming the bad argument.
-  """
-  if kind not in FLOW_KINDS:
-    raise ValueError(f"unknown flow kind={kind!r}; expected one of {FLOW_KINDS}")
-  dim = _check_int("dim", dim, 2)
-  num_layers = _check_int("num_layers", num_layers, 1)
-  hidden = _check_int("hidden", hidden, 1)
-  num_bins = _check_int("num_bins", num_bins, 2)
-  depth = _check_int("depth", depth, 0)
-  seed = _check_int("seed", seed, 0)
-  if not isinstance(scan_unroll, bool):
-    scan_unroll = _check_int("scan_unroll", scan_unroll, 1)
-  bound_np = _check_bound(bound, dim)
-  box_np = None if box is None else _check_box(box, dim)
+    Raises:
+      ValueError naming the bad argument.
+    """
+    if kind not in FLOW_KINDS:
+        raise ValueError(f"unknown flow kind={kind!r}; expected one of {FLOW_KINDS}")
+    dim = _check_int("dim", dim, 2)
+    num_layers = _check_int("num_layers", num_layers, 1)
+    hidden = _check_int("hidden", hidden, 1)
+    num_bins = _check_int("num_bins", num_bins, 2)
+    depth = _check_int("depth", depth, 0)
+    seed = _check_int("seed", seed, 0)
+    if not isinstance(scan_unroll, bool):
+        scan_unroll = _check_int("scan_unroll", scan_unroll, 1)
+    bound_np = _check_bound(bound, dim)
+    box_np = None if box is None else _check_box(box, dim)
 
-  masks = coupling_masks(dim, num_layers, seed)
-  check_masks(masks)
-  num_params, transform = _transform_factory(kind, num_bins)
-  conditioner = make_conditioner(dim, num_params, hidden=hidden, depth=depth,
-                                 input_scale=bound_np)
-  constants = {"mask": masks}
-  if kind == "affine":
-    rng = np.random.default_rng((seed, 1))
-    perms = np.stack([rng.permutation(dim) for _ in range(num_layers)])
-    constants["perm"] = perms.astype(np.int32)
-    constants["inv_perm"] = np.argsort(perms, axis=-1).astype(np.int32)
-  bound_f32 = bound_np.astype(np.float32)
-  if box_np is not None:
-    box_shift = ((box_np[0] + box_np[1]) / 2).astype(np.float32)
-    box_scale = ((box_np[1] - box_np[0]) / (2 * bound_np)).astype(np.float32)
-  log_norm = -0.5 * dim * math.log(2 * math.pi)
-
-  def init(key: jax.Array) -> Params:
-    keys = jax.random.split(key, num_layers)
-    params = {"coupling": jax.vmap(conditioner.init)(keys)}
+    masks = coupling_masks(dim, num_layers, seed)
+    check_masks(masks)
+    num_params, transform = _transform_factory(kind, num_bins)
+    conditioner = make_conditioner(dim, num_params, hidden=hidden, depth=depth,
+                                   input_scale=bound_np)
+    constants = {"mask": masks}
     if kind == "affine":
-      lu = init_lu_params(dim)
-      params["linear"] = jax.tree.map(
-          lambda a: jnp.broadcast_to(a, (num_layers,) + a.shape), lu)
-    return params
+        rng = np.random.default_rng((seed, 1))
+        perms = np.stack([rng.permutation(dim) for _ in range(num_layers)])
+        constants["perm"] = perms.astype(np.int32)
+        constants["inv_perm"] = np.argsort(perms, axis=-1).astype(np.int32)
+    bound_f32 = bound_np.astype(np.float32)
+    if box_np is not None:
+        box_shift = ((box_np[0] + box_np[1]) / 2).astype(np.float32)
+        box_scale = ((box_np[1] - box_np[0]) / (2 * bound_np)).astype(np.float32)
+    log_norm = -0.5 * dim * math.log(2 * math.pi)
 
-  def make_layer(inputs: dict) -> distrax.Bijector:
-    b = jnp.asarray(bound_f32)
-    coupling = distrax.MaskedCoupling(
-        mask=inputs["mask"],
-        conditioner=functools.partial(conditioner.apply, inputs["coupling"]),
-        bijector=lambda p: transform(p, b))
-    if kind != "affine":
-      return coupling
-    return distrax.Chain([
-        coupling, LULinear(inputs["linear"]),
-        Permute(inputs["perm"], inputs["inv_perm"])])
+    def init(key: jax.Array) -> Params:
+        keys = jax.random.split(key, num_layers)
+        params = {"coupling": jax.vmap(conditioner.init)(keys)}
+        if kind == "affine":
+            lu = init_lu_params(dim)
+            params["linear"] = jax.tree.map(
+                lambda a: jnp.broadcast_to(a, (num_layers,) + a.shape), lu)
+        return params
 
-  def bijector(params: Params) -> distrax.Bijector:
-    stacked = dict(params)
-    stacked.update({k: jnp.asarray(v) for k, v in constants.items()})
-    chain = ScanChain(make_layer, stacked, unroll=scan_unroll)
-    if box_np is None:
-      return chain
-    box_map = distrax.Block(
-        distrax.ScalarAffine(shift=jnp.asarray(box_shift),
-                             scale=jnp.asarray(box_scale)), 1)
-    return distrax.Chain([box_map, chain])
+    def make_layer(inputs: dict) -> distrax.Bijector:
+        b = jnp.asarray(bound_f32)
+        coupling = distrax.MaskedCoupling(
+            mask=inputs["mask"],
+            conditioner=functools.partial(conditioner.apply, inputs["coupling"]),
+            bijector=lambda p: transform(p, b))
+        if kind != "affine":
+            return coupling
+        return distrax.Chain([
+            coupling, LULinear(inputs["linear"]),
+            Permute(inputs["perm"], inputs["inv_perm"])])
 
-  def base_log_prob(u: jax.Array) -> jax.Array:
-    return log_norm - 0.5 * jnp.sum(u**2, axis=-1)
+    def bijector(params: Params) -> distrax.Bijector:
+        stacked = dict(params)
+        stacked.update({k: jnp.asarray(v) for k, v in constants.items()})
+        chain = ScanChain(make_layer, stacked, unroll=scan_unroll)
+        if box_np is None:
+            return chain
+        box_map = distrax.Block(
+            distrax.ScalarAffine(shift=jnp.asarray(box_shift),
+                                 scale=jnp.asarray(box_scale)), 1)
+        return distrax.Chain([box_map, chain])
 
-  def distribution(params: Params) -> distrax.Transformed:
-    base = distrax.MultivariateNormalDiag(
-        jnp.zeros((dim,), jnp.float32), jnp.ones((dim,), jnp.float32))
-    return distrax.Transformed(base, bijector(params))
+    def base_log_prob(u: jax.Array) -> jax.Array:
+        return log_norm - 0.5 * jnp.sum(u**2, axis=-1)
 
-  def sample_and_log_prob(params: Params, key: jax.Array, n: int):
-    u = jax.random.normal(key, (n, dim), jnp.float32)
-    x, logdet = bijector(params).forward_and_log_det(u)
-    return x, base_log_prob(u) - logdet
+    def distribution(params: Params) -> distrax.Transformed:
+        base = distrax.MultivariateNormalDiag(
+            jnp.zeros((dim,), jnp.float32), jnp.ones((dim,), jnp.float32))
+        return distrax.Transformed(base, bijector(params))
 
-  def log_prob(params: Params, x: jax.Array) -> jax.Array:
-    u, logdet = bijector(params).inverse_and_log_det(x)
-    return base_log_prob(u) + logdet
+    def sample_and_log_prob(params: Params, key: jax.Array, n: int):
+        u = jax.random.normal(key, (n, dim), jnp.float32)
+        x, logdet = bijector(params).forward_and_log_det(u)
+        return x, base_log_prob(u) - logdet
 
-  return Flow(
-      kind=kind, dim=dim, num_layers=num_layers, hidden=hidden,
-      num_bins=num_bins, bound=tuple(float(v) for v in bound_np), depth=depth,
-      box=None if box_np is None else (tuple(map(float, box_np[0])),
-                                       tuple(map(float, box_np[1]))),
-      seed=seed, init=init, bijector=bijector, distribution=distribution,
-      sample_and_log_prob=sample_and_log_prob, log_prob=log_prob)
+    def log_prob(params: Params, x: jax.Array) -> jax.Array:
+        u, logdet = bijector(params).inverse_and_log_det(x)
+        return base_log_prob(u) + logdet
+
+    return Flow(
+        kind=kind, dim=dim, num_layers=num_layers, hidden=hidden,
+        num_bins=num_bins, bound=tuple(float(v) for v in bound_np), depth=depth,
+        box=None if box_np is None else (tuple(map(float, box_np[0])),
+                                         tuple(map(float, box_np[1]))),
+        seed=seed, init=init, bijector=bijector, distribution=distribution,
+        sample_and_log_prob=sample_and_log_prob, log_prob=log_prob)

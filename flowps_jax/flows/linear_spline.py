@@ -38,58 +38,58 @@ MIN_DENSITY = 1e-4
 
 
 def num_params(num_bins: int) -> int:
-  return num_bins
+    return num_bins
 
 
 def _bin_masses(logits: jax.Array) -> jax.Array:
-  k = logits.shape[-1]
-  return (1.0 - MIN_DENSITY) * jax.nn.softmax(logits, axis=-1) + MIN_DENSITY / k
+    k = logits.shape[-1]
+    return (1.0 - MIN_DENSITY) * jax.nn.softmax(logits, axis=-1) + MIN_DENSITY / k
 
 
 def _forward(x, logits, bound):
-  """x (...), logits (..., K), bound broadcasting with x -> (y, log|dy/dx|)."""
-  k = logits.shape[-1]
-  q = _bin_masses(logits)
-  cdf_left = jnp.cumsum(q, axis=-1) - q
-  inside = jnp.abs(x) < bound
-  t = clamp((x + bound) / (2.0 * bound), 0.0, 1.0)
-  idx = jnp.clip(jnp.floor(t * k), 0, k - 1)
-  onehot = (jnp.arange(k, dtype=x.dtype) == idx[..., None]).astype(q.dtype)
-  q_bin = select(onehot, q)
-  y_in = 2.0 * bound * (select(onehot, cdf_left) + (t * k - idx) * q_bin) - bound
-  return jnp.where(inside, y_in, x), jnp.where(inside, jnp.log(q_bin * k), 0.0)
+    """x (...), logits (..., K), bound broadcasting with x -> (y, log|dy/dx|)."""
+    k = logits.shape[-1]
+    q = _bin_masses(logits)
+    cdf_left = jnp.cumsum(q, axis=-1) - q
+    inside = jnp.abs(x) < bound
+    t = clamp((x + bound) / (2.0 * bound), 0.0, 1.0)
+    idx = jnp.clip(jnp.floor(t * k), 0, k - 1)
+    onehot = (jnp.arange(k, dtype=x.dtype) == idx[..., None]).astype(q.dtype)
+    q_bin = select(onehot, q)
+    y_in = 2.0 * bound * (select(onehot, cdf_left) + (t * k - idx) * q_bin) - bound
+    return jnp.where(inside, y_in, x), jnp.where(inside, jnp.log(q_bin * k), 0.0)
 
 
 def _inverse(y, logits, bound):
-  """y (...), logits (..., K), bound broadcasting with y -> (x, log|dx/dy|)."""
-  k = logits.shape[-1]
-  q = _bin_masses(logits)
-  cdf_right = jnp.cumsum(q, axis=-1)
-  inside = jnp.abs(y) < bound
-  s = clamp((y + bound) / (2.0 * bound), 0.0, 1.0)
-  idx = jnp.clip(jnp.sum(s[..., None] >= cdf_right[..., :-1], axis=-1), 0, k - 1)
-  onehot = (jnp.arange(k) == idx[..., None]).astype(q.dtype)
-  q_bin = select(onehot, q)
-  alpha = clamp((s - select(onehot, cdf_right - q)) / q_bin, 0.0, 1.0)
-  x_in = 2.0 * bound * (idx + alpha) / k - bound
-  return jnp.where(inside, x_in, y), jnp.where(inside, -jnp.log(q_bin * k), 0.0)
+    """y (...), logits (..., K), bound broadcasting with y -> (x, log|dx/dy|)."""
+    k = logits.shape[-1]
+    q = _bin_masses(logits)
+    cdf_right = jnp.cumsum(q, axis=-1)
+    inside = jnp.abs(y) < bound
+    s = clamp((y + bound) / (2.0 * bound), 0.0, 1.0)
+    idx = jnp.clip(jnp.sum(s[..., None] >= cdf_right[..., :-1], axis=-1), 0, k - 1)
+    onehot = (jnp.arange(k) == idx[..., None]).astype(q.dtype)
+    q_bin = select(onehot, q)
+    alpha = clamp((s - select(onehot, cdf_right - q)) / q_bin, 0.0, 1.0)
+    x_in = 2.0 * bound * (idx + alpha) / k - bound
+    return jnp.where(inside, x_in, y), jnp.where(inside, -jnp.log(q_bin * k), 0.0)
 
 
 class LinearSpline(distrax.Bijector):
-  """Scalar (event_ndims 0) piecewise-linear spline bijector.
+    """Scalar (event_ndims 0) piecewise-linear spline bijector.
 
-  params: (..., K) bin-mass logits; bound: scalar or array broadcasting with x.
-  """
+    params: (..., K) bin-mass logits; bound: scalar or array broadcasting with x.
+    """
 
-  def __init__(self, params: jax.Array, bound: jax.Array | float):
-    if params.shape[-1] < 2:
-      raise ValueError(f"need at least 2 bins, got params.shape={params.shape}")
-    super().__init__(event_ndims_in=0)
-    self._params = params
-    self._bound = jnp.asarray(bound, params.dtype)
+    def __init__(self, params: jax.Array, bound: jax.Array | float):
+        if params.shape[-1] < 2:
+            raise ValueError(f"need at least 2 bins, got params.shape={params.shape}")
+        super().__init__(event_ndims_in=0)
+        self._params = params
+        self._bound = jnp.asarray(bound, params.dtype)
 
-  def forward_and_log_det(self, x: jax.Array):
-    return _forward(x, self._params, self._bound)
+    def forward_and_log_det(self, x: jax.Array):
+        return _forward(x, self._params, self._bound)
 
-  def inverse_and_log_det(self, y: jax.Array):
-    return _inverse(y, self._params, self._bound)
+    def inverse_and_log_det(self, y: jax.Array):
+        return _inverse(y, self._params, self._bound)

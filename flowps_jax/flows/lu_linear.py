@@ -24,36 +24,36 @@ from flowps_jax.flows.affine_coupling import bounded_log_scale
 
 
 def init_lu_params(dim: int, dtype=jnp.float32) -> dict:
-  """Identity LU layer."""
-  return {
-      "lower": jnp.zeros((dim, dim), dtype),
-      "upper": jnp.zeros((dim, dim), dtype),
-      "log_diag": jnp.zeros((dim,), dtype),
-      "bias": jnp.zeros((dim,), dtype),
-  }
+    """Identity LU layer."""
+    return {
+        "lower": jnp.zeros((dim, dim), dtype),
+        "upper": jnp.zeros((dim, dim), dtype),
+        "log_diag": jnp.zeros((dim,), dtype),
+        "bias": jnp.zeros((dim,), dtype),
+    }
 
 
 class LULinear(distrax.Bijector):
-  """event_ndims 1 bijector y = L U x + c on events of shape (D,)."""
+    """event_ndims 1 bijector y = L U x + c on events of shape (D,)."""
 
-  def __init__(self, params: dict):
-    super().__init__(event_ndims_in=1, is_constant_jacobian=True)
-    dim = params["bias"].shape[-1]
-    eye = jnp.eye(dim, dtype=params["bias"].dtype)
-    self._log_diag = bounded_log_scale(params["log_diag"])
-    self._lower = jnp.tril(params["lower"], -1) + eye
-    self._upper = jnp.triu(params["upper"], 1) + jnp.diag(
-        jnp.exp(self._log_diag))
-    self._bias = params["bias"]
+    def __init__(self, params: dict):
+        super().__init__(event_ndims_in=1, is_constant_jacobian=True)
+        dim = params["bias"].shape[-1]
+        eye = jnp.eye(dim, dtype=params["bias"].dtype)
+        self._log_diag = bounded_log_scale(params["log_diag"])
+        self._lower = jnp.tril(params["lower"], -1) + eye
+        self._upper = jnp.triu(params["upper"], 1) + jnp.diag(
+            jnp.exp(self._log_diag))
+        self._bias = params["bias"]
 
-  def forward_and_log_det(self, x: jax.Array):
-    y = (x @ self._upper.T) @ self._lower.T + self._bias
-    return y, jnp.broadcast_to(jnp.sum(self._log_diag), x.shape[:-1])
+    def forward_and_log_det(self, x: jax.Array):
+        y = (x @ self._upper.T) @ self._lower.T + self._bias
+        return y, jnp.broadcast_to(jnp.sum(self._log_diag), x.shape[:-1])
 
-  def inverse_and_log_det(self, y: jax.Array):
-    eye = jnp.eye(y.shape[-1], dtype=y.dtype)
-    lower_inv = solve_triangular(self._lower, eye, lower=True,
-                                 unit_diagonal=True)
-    upper_inv = solve_triangular(self._upper, eye, lower=False)
-    x = ((y - self._bias) @ lower_inv.T) @ upper_inv.T
-    return x, jnp.broadcast_to(-jnp.sum(self._log_diag), y.shape[:-1])
+    def inverse_and_log_det(self, y: jax.Array):
+        eye = jnp.eye(y.shape[-1], dtype=y.dtype)
+        lower_inv = solve_triangular(self._lower, eye, lower=True,
+                                     unit_diagonal=True)
+        upper_inv = solve_triangular(self._upper, eye, lower=False)
+        x = ((y - self._bias) @ lower_inv.T) @ upper_inv.T
+        return x, jnp.broadcast_to(-jnp.sum(self._log_diag), y.shape[:-1])

@@ -42,87 +42,87 @@ MIN_DENSITY = 1e-4
 
 
 def num_params(num_bins: int) -> int:
-  return 2 * num_bins + 1
+    return 2 * num_bins + 1
 
 
 def spline_knots(params: jax.Array):
-  """params (..., 2K+1) -> widths W (..., K), knot pdf V (..., K+1), knot x X and
-  knot CDF A (..., K+1), all in unit coordinates on [0, 1]."""
-  k = (params.shape[-1] - 1) // 2
-  w_logits, v_logits = params[..., :k], params[..., k:]
-  widths = (1.0 - k * MIN_BIN_WIDTH) * jax.nn.softmax(w_logits, axis=-1)
-  widths = widths + MIN_BIN_WIDTH
-  ev = jnp.exp(v_logits - jnp.max(v_logits, axis=-1, keepdims=True))
-  area = jnp.sum(0.5 * (ev[..., :-1] + ev[..., 1:]) * widths, axis=-1,
-                 keepdims=True)
-  heights = (1.0 - MIN_DENSITY) * ev / area + MIN_DENSITY
-  zero = jnp.zeros(params.shape[:-1] + (1,), params.dtype)
-  knots_x = jnp.concatenate([zero, jnp.cumsum(widths, axis=-1)], axis=-1)
-  bin_mass = 0.5 * (heights[..., :-1] + heights[..., 1:]) * widths
-  knots_cdf = jnp.concatenate([zero, jnp.cumsum(bin_mass, axis=-1)], axis=-1)
-  return widths, heights, knots_x, knots_cdf
+    """params (..., 2K+1) -> widths W (..., K), knot pdf V (..., K+1), knot x X and
+    knot CDF A (..., K+1), all in unit coordinates on [0, 1]."""
+    k = (params.shape[-1] - 1) // 2
+    w_logits, v_logits = params[..., :k], params[..., k:]
+    widths = (1.0 - k * MIN_BIN_WIDTH) * jax.nn.softmax(w_logits, axis=-1)
+    widths = widths + MIN_BIN_WIDTH
+    ev = jnp.exp(v_logits - jnp.max(v_logits, axis=-1, keepdims=True))
+    area = jnp.sum(0.5 * (ev[..., :-1] + ev[..., 1:]) * widths, axis=-1,
+                   keepdims=True)
+    heights = (1.0 - MIN_DENSITY) * ev / area + MIN_DENSITY
+    zero = jnp.zeros(params.shape[:-1] + (1,), params.dtype)
+    knots_x = jnp.concatenate([zero, jnp.cumsum(widths, axis=-1)], axis=-1)
+    bin_mass = 0.5 * (heights[..., :-1] + heights[..., 1:]) * widths
+    knots_cdf = jnp.concatenate([zero, jnp.cumsum(bin_mass, axis=-1)], axis=-1)
+    return widths, heights, knots_x, knots_cdf
 
 
 def _forward(x, params, bound):
-  """x (...), params (..., 2K+1), bound broadcasting with x -> (y, log|dy/dx|)."""
-  widths, v, knots_x, knots_cdf = spline_knots(params)
-  k = widths.shape[-1]
-  inside = jnp.abs(x) < bound
-  t = clamp((x + bound) / (2.0 * bound), 0.0, 1.0)
-  idx = jnp.clip(jnp.sum(t[..., None] >= knots_x[..., 1:-1], axis=-1), 0, k - 1)
-  onehot = (jnp.arange(k) == idx[..., None]).astype(widths.dtype)
-  w = select(onehot, widths)
-  v0, v1 = select(onehot, v[..., :-1]), select(onehot, v[..., 1:])
-  alpha = clamp((t - select(onehot, knots_x[..., :-1])) / w, 0.0, 1.0)
-  cdf = (select(onehot, knots_cdf[..., :-1]) + alpha * v0 * w
-         + 0.5 * alpha**2 * (v1 - v0) * w)
-  pdf = v0 + alpha * (v1 - v0)
-  y_in = 2.0 * bound * cdf - bound
-  return jnp.where(inside, y_in, x), jnp.where(inside, jnp.log(pdf), 0.0)
+    """x (...), params (..., 2K+1), bound broadcasting with x -> (y, log|dy/dx|)."""
+    widths, v, knots_x, knots_cdf = spline_knots(params)
+    k = widths.shape[-1]
+    inside = jnp.abs(x) < bound
+    t = clamp((x + bound) / (2.0 * bound), 0.0, 1.0)
+    idx = jnp.clip(jnp.sum(t[..., None] >= knots_x[..., 1:-1], axis=-1), 0, k - 1)
+    onehot = (jnp.arange(k) == idx[..., None]).astype(widths.dtype)
+    w = select(onehot, widths)
+    v0, v1 = select(onehot, v[..., :-1]), select(onehot, v[..., 1:])
+    alpha = clamp((t - select(onehot, knots_x[..., :-1])) / w, 0.0, 1.0)
+    cdf = (select(onehot, knots_cdf[..., :-1]) + alpha * v0 * w
+           + 0.5 * alpha**2 * (v1 - v0) * w)
+    pdf = v0 + alpha * (v1 - v0)
+    y_in = 2.0 * bound * cdf - bound
+    return jnp.where(inside, y_in, x), jnp.where(inside, jnp.log(pdf), 0.0)
 
 
 def _inverse(y, params, bound):
-  """y (...), params (..., 2K+1), bound broadcasting with y -> (x, log|dx/dy|)."""
-  widths, v, knots_x, knots_cdf = spline_knots(params)
-  k = widths.shape[-1]
-  inside = jnp.abs(y) < bound
-  s = clamp((y + bound) / (2.0 * bound), 0.0, 1.0)
-  idx = jnp.clip(jnp.sum(s[..., None] >= knots_cdf[..., 1:-1], axis=-1), 0,
-                 k - 1)
-  onehot = (jnp.arange(k) == idx[..., None]).astype(widths.dtype)
-  w = select(onehot, widths)
-  v0, v1 = select(onehot, v[..., :-1]), select(onehot, v[..., 1:])
-  a = 0.5 * (v1 - v0) * w
-  beta = v0 * w
-  minus_c = clamp(s - select(onehot, knots_cdf[..., :-1]), 0.0, 1.0)
-  # The exact discriminant is (w q(t))^2 >= (w min(v0, v1))^2 > 0; the floor only
-  # removes rounding below that bound.
-  disc = beta**2 + 4.0 * a * minus_c
-  floor = (w * jnp.minimum(v0, v1))**2
-  disc = jnp.where(disc < floor, floor, disc)
-  alpha = clamp(2.0 * minus_c / (beta + jnp.sqrt(disc)), 0.0, 1.0)
-  pdf = v0 + alpha * (v1 - v0)
-  x_in = 2.0 * bound * (select(onehot, knots_x[..., :-1]) + alpha * w) - bound
-  return jnp.where(inside, x_in, y), jnp.where(inside, -jnp.log(pdf), 0.0)
+    """y (...), params (..., 2K+1), bound broadcasting with y -> (x, log|dx/dy|)."""
+    widths, v, knots_x, knots_cdf = spline_knots(params)
+    k = widths.shape[-1]
+    inside = jnp.abs(y) < bound
+    s = clamp((y + bound) / (2.0 * bound), 0.0, 1.0)
+    idx = jnp.clip(jnp.sum(s[..., None] >= knots_cdf[..., 1:-1], axis=-1), 0,
+                   k - 1)
+    onehot = (jnp.arange(k) == idx[..., None]).astype(widths.dtype)
+    w = select(onehot, widths)
+    v0, v1 = select(onehot, v[..., :-1]), select(onehot, v[..., 1:])
+    a = 0.5 * (v1 - v0) * w
+    beta = v0 * w
+    minus_c = clamp(s - select(onehot, knots_cdf[..., :-1]), 0.0, 1.0)
+    # The exact discriminant is (w q(t))^2 >= (w min(v0, v1))^2 > 0; the floor only
+    # removes rounding below that bound.
+    disc = beta**2 + 4.0 * a * minus_c
+    floor = (w * jnp.minimum(v0, v1))**2
+    disc = jnp.where(disc < floor, floor, disc)
+    alpha = clamp(2.0 * minus_c / (beta + jnp.sqrt(disc)), 0.0, 1.0)
+    pdf = v0 + alpha * (v1 - v0)
+    x_in = 2.0 * bound * (select(onehot, knots_x[..., :-1]) + alpha * w) - bound
+    return jnp.where(inside, x_in, y), jnp.where(inside, -jnp.log(pdf), 0.0)
 
 
 class QuadraticSpline(distrax.Bijector):
-  """Scalar (event_ndims 0) piecewise-quadratic spline bijector.
+    """Scalar (event_ndims 0) piecewise-quadratic spline bijector.
 
-  params: (..., 2K+1) = (K width logits, K+1 vertex logits); bound: scalar or array
-  broadcasting with x.
-  """
+    params: (..., 2K+1) = (K width logits, K+1 vertex logits); bound: scalar or array
+    broadcasting with x.
+    """
 
-  def __init__(self, params: jax.Array, bound: jax.Array | float):
-    if params.shape[-1] < 5 or params.shape[-1] % 2 != 1:
-      raise ValueError(
-          f"params must have 2K+1 entries with K >= 2, got shape {params.shape}")
-    super().__init__(event_ndims_in=0)
-    self._params = params
-    self._bound = jnp.asarray(bound, params.dtype)
+    def __init__(self, params: jax.Array, bound: jax.Array | float):
+        if params.shape[-1] < 5 or params.shape[-1] % 2 != 1:
+            raise ValueError(
+                f"params must have 2K+1 entries with K >= 2, got shape {params.shape}")
+        super().__init__(event_ndims_in=0)
+        self._params = params
+        self._bound = jnp.asarray(bound, params.dtype)
 
-  def forward_and_log_det(self, x: jax.Array):
-    return _forward(x, self._params, self._bound)
+    def forward_and_log_det(self, x: jax.Array):
+        return _forward(x, self._params, self._bound)
 
-  def inverse_and_log_det(self, y: jax.Array):
-    return _inverse(y, self._params, self._bound)
+    def inverse_and_log_det(self, y: jax.Array):
+        return _inverse(y, self._params, self._bound)

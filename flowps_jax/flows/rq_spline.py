@@ -29,35 +29,35 @@ import numpy as np
 
 
 def num_params(num_bins: int) -> int:
-  return 3 * num_bins - 1
+    return 3 * num_bins - 1
 
 
 def legacy_edge_slope_columns(dim: int, num_bins: int) -> np.ndarray:
-  """Indices (2 D,) of the unused edge slopes in the earlier (D * (3K + 1),) output.
+    """Indices (2 D,) of the unused edge slopes in the earlier (D * (3K + 1),) output.
 
-  Each dimension's block of 3K + 1 held [widths | heights | K + 1 slopes]; the first
-  and last slopes (offsets 2K and 3K in the block) were overwritten by distrax.
-  """
-  block = 3 * num_bins + 1
-  return np.sort(np.concatenate([np.arange(dim) * block + 2 * num_bins,
-                                 np.arange(dim) * block + 3 * num_bins]))
+    Each dimension's block of 3K + 1 held [widths | heights | K + 1 slopes]; the first
+    and last slopes (offsets 2K and 3K in the block) were overwritten by distrax.
+    """
+    block = 3 * num_bins + 1
+    return np.sort(np.concatenate([np.arange(dim) * block + 2 * num_bins,
+                                   np.arange(dim) * block + 3 * num_bins]))
 
 
 def rq_spline(params: jax.Array, bound: jax.Array | float) -> distrax.Bijector:
-  """Scalar bijector: params (..., 3K-1), bound broadcasting with x."""
-  size = params.shape[-1]
-  if size % 3 != 2:
-    raise ValueError(
-        f"rq_spline needs 3K - 1 parameters per dimension, got {size}")
-  k = (size + 1) // 3
-  bound = jnp.asarray(bound, params.dtype)
-  edge = jnp.zeros(params.shape[:-1] + (1,), params.dtype)
-  full = jnp.concatenate([params[..., :2 * k], edge, params[..., 2 * k:], edge],
-                         axis=-1)
-  spline = distrax.RationalQuadraticSpline(
-      full, range_min=-1.0, range_max=1.0, boundary_slopes="identity")
-  return distrax.Chain([
-      distrax.ScalarAffine(shift=0.0, scale=bound),
-      spline,
-      distrax.ScalarAffine(shift=0.0, scale=1.0 / bound),
-  ])
+    """Scalar bijector: params (..., 3K-1), bound broadcasting with x."""
+    size = params.shape[-1]
+    if size % 3 != 2:
+        raise ValueError(
+            f"rq_spline needs 3K - 1 parameters per dimension, got {size}")
+    k = (size + 1) // 3
+    bound = jnp.asarray(bound, params.dtype)
+    edge = jnp.zeros(params.shape[:-1] + (1,), params.dtype)
+    full = jnp.concatenate([params[..., :2 * k], edge, params[..., 2 * k:], edge],
+                           axis=-1)
+    spline = distrax.RationalQuadraticSpline(
+        full, range_min=-1.0, range_max=1.0, boundary_slopes="identity")
+    return distrax.Chain([
+        distrax.ScalarAffine(shift=0.0, scale=bound),
+        spline,
+        distrax.ScalarAffine(shift=0.0, scale=1.0 / bound),
+    ])

@@ -21,36 +21,36 @@ import jax.numpy as jnp
 
 
 class ScanChain(distrax.Bijector):
-  """event_ndims 1 bijector: a scanned stack of layers."""
+    """event_ndims 1 bijector: a scanned stack of layers."""
 
-  def __init__(self, make_layer: Callable[[Any], distrax.Bijector],
-               stacked: Any, unroll: int | bool = 1):
-    super().__init__(event_ndims_in=1)
-    self._make_layer = make_layer
-    self._stacked = stacked
-    self._unroll = unroll
+    def __init__(self, make_layer: Callable[[Any], distrax.Bijector],
+                 stacked: Any, unroll: int | bool = 1):
+        super().__init__(event_ndims_in=1)
+        self._make_layer = make_layer
+        self._stacked = stacked
+        self._unroll = unroll
 
-  @property
-  def num_layers(self) -> int:
-    return jax.tree.leaves(self._stacked)[0].shape[0]
+    @property
+    def num_layers(self) -> int:
+        return jax.tree.leaves(self._stacked)[0].shape[0]
 
-  def _run(self, x: jax.Array, inverse: bool):
-    def step(carry, layer_inputs):
-      z, logdet = carry
-      layer = self._make_layer(layer_inputs)
-      if inverse:
-        z, ld = layer.inverse_and_log_det(z)
-      else:
-        z, ld = layer.forward_and_log_det(z)
-      return (z, logdet + ld), None
+    def _run(self, x: jax.Array, inverse: bool):
+        def step(carry, layer_inputs):
+            z, logdet = carry
+            layer = self._make_layer(layer_inputs)
+            if inverse:
+                z, ld = layer.inverse_and_log_det(z)
+            else:
+                z, ld = layer.forward_and_log_det(z)
+            return (z, logdet + ld), None
 
-    logdet0 = jnp.zeros(x.shape[:-1], x.dtype)
-    (z, logdet), _ = jax.lax.scan(step, (x, logdet0), self._stacked,
-                                  reverse=inverse, unroll=self._unroll)
-    return z, logdet
+        logdet0 = jnp.zeros(x.shape[:-1], x.dtype)
+        (z, logdet), _ = jax.lax.scan(step, (x, logdet0), self._stacked,
+                                      reverse=inverse, unroll=self._unroll)
+        return z, logdet
 
-  def forward_and_log_det(self, x: jax.Array):
-    return self._run(x, inverse=False)
+    def forward_and_log_det(self, x: jax.Array):
+        return self._run(x, inverse=False)
 
-  def inverse_and_log_det(self, y: jax.Array):
-    return self._run(y, inverse=True)
+    def inverse_and_log_det(self, y: jax.Array):
+        return self._run(y, inverse=True)
