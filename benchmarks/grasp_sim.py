@@ -90,16 +90,16 @@ PRESETS = {
 
 
 def near_brick_sets(runner, n: int, seed: int = 0):
-    """(issue set (n, 7), free-start set (n, 7)) of near-brick actions."""
+    """(agreement set (n, 7), free-start set (n, 7)) of near-brick actions."""
     from envs import grasp_model as gm
 
     rng = np.random.default_rng(seed)
-    issue = gm.near_brick_actions(rng, n)
+    agree = gm.near_brick_actions(rng, n)
     free = []
     while sum(len(f) for f in free) < n:
         x = gm.near_brick_actions(rng, 4 * n)
         free.append(x[~runner.prepare(x)[2]])
-    return issue, np.concatenate(free)[:n]
+    return agree, np.concatenate(free)[:n]
 
 
 def time_mjx(rollout, x, repeats: int):
@@ -214,9 +214,9 @@ def main(argv=None) -> int:
         rollout = grasp.make_rollout(config)
         steps = config.num_steps
         with ReferenceRunner(config, threads) as runner:
-            issue_set = free_set = None
+            agree_set = free_set = None
             if args.agreement:
-                issue_set, free_set = near_brick_sets(runner, args.agreement)
+                agree_set, free_set = near_brick_sets(runner, args.agreement)
             rng = np.random.default_rng(1)
             for batch in batches + (first_only if preset == presets[0] else []):
                 # the timed actions: near-brick ones that start free, as in training late on
@@ -234,7 +234,7 @@ def main(argv=None) -> int:
                                   mujoco_total_attempts_s=batch / total_s,
                                   ratio=step_s / mjx_s)
                 if args.agreement and batch == batches[0]:
-                    for name, xs in (("issue", issue_set), ("free", free_set)):
+                    for name, xs in (("all", agree_set), ("free", free_set)):
                         for key, value in agreement(rollout, runner, xs, batch).items():
                             record[f"{name}_{key}"] = value
                 emit(record)
@@ -256,7 +256,7 @@ def main(argv=None) -> int:
 
     print()
     print("| preset | batch | steps | compile s | MJX att/s | MJX steps/s | MuJoCo att/s "
-          "(step) | MuJoCo att/s (total) | MJX/MuJoCo | agree issue | agree free | "
+          "(step) | MuJoCo att/s (total) | MJX/MuJoCo | agree all | agree free | "
           "success free (MJX/MuJoCo) |")
     print("|---" * 12 + "|")
     for r in rows:
@@ -266,7 +266,7 @@ def main(argv=None) -> int:
             r = dict(r, compile_s=float("nan"), mjx_attempts_s=float("nan"),
                      mjx_steps_s=float("nan"), mujoco_attempts_s=float("nan"),
                      mujoco_total_attempts_s=float("nan"), ratio=float("nan"))
-        agree_i = f"{r['issue_agree']:.3f}" if "issue_agree" in r else ""
+        agree_i = f"{r["all_agree"]:.3f}" if "all_agree" in r else ""
         agree_f = f"{r['free_agree']:.3f}" if "free_agree" in r else ""
         succ = (f"{r['free_success_mjx']:.3f}/{r['free_success_mujoco']:.3f}"
                 if "free_success_mjx" in r else "")

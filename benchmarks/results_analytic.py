@@ -1,4 +1,4 @@
-"""The "results to reach" of issue 3 and the thesis's sweeps, on the analytic targets.
+"""The analytic results to reach and the thesis's sweeps, on the analytic targets.
 
     python -m benchmarks.results_analytic --experiments=gmm,sparse_gmm    # thesis budget (GPU)
     python -m benchmarks.results_analytic --experiments=all --quick       # CPU check: 1/10 budget
@@ -242,7 +242,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         seeds=(0, 1), columns=("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "surrogate_mse")),
 }
 
-# The issue's groups; ``--experiments=all`` runs these.
+# The result groups; ``--experiments=all`` runs these.
 RESULT_GROUPS = tuple(EXPERIMENTS)
 
 # Tuning runs (``--experiments=tuning``): what stands between the gmm / sparse_gmm groups
@@ -440,7 +440,7 @@ def run_group(name: str, *, time_scale: float, batch: int, seeds: Optional[Seque
     return result
 
 
-flags.DEFINE_string("experiments", "gmm", f"comma-separated groups, 'all' (the issue's: {', '.join(RESULT_GROUPS)}) "
+flags.DEFINE_string("experiments", "gmm", f"comma-separated groups, 'all' (the result groups: {', '.join(RESULT_GROUPS)}) "
                     f"or 'tuning' ({', '.join(TUNING)})")
 flags.DEFINE_float("time_scale", None, "multiplies every epoch count (epochs, decay lengths); default 1 (quick 0.1)")
 flags.DEFINE_integer("batch", None, "samples per epoch N (default 2000, quick 500)")

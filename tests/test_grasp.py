@@ -130,7 +130,7 @@ def test_extreme_actions_stay_finite(rollout):
 
 
 def test_near_brick_agreement_with_plain_mujoco(rollout, reference):
-    """64 near-brick actions that start free (issue 7's set without the trivial floor hits)."""
+    """64 near-brick actions that start free (the agreement set without the trivial floor hits)."""
     rng = np.random.default_rng(3)
     x = gm.near_brick_actions(rng, 1024)
     free = ~reference.prepare(x)[2]

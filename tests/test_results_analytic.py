@@ -1,6 +1,6 @@
 """benchmarks/results_analytic.py: its experiment table and one tiny group end to end.
 
-The GPU calls of issue 3 run this script at the thesis budget; these tests make sure the
+The GPU runs of the analytic results use this script at the thesis budget; these tests make sure the
 table builds (every target, flow, config, hyperparameter and grid axis of every group and
 variant) and that a group writes its JSON and table, without paying for the real budget.
 """
