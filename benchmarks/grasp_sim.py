@@ -266,7 +266,7 @@ def main(argv=None) -> int:
             r = dict(r, compile_s=float("nan"), mjx_attempts_s=float("nan"),
                      mjx_steps_s=float("nan"), mujoco_attempts_s=float("nan"),
                      mujoco_total_attempts_s=float("nan"), ratio=float("nan"))
-        agree_i = f"{r["all_agree"]:.3f}" if "all_agree" in r else ""
+        agree_i = f"{r['all_agree']:.3f}" if "all_agree" in r else ""
         agree_f = f"{r['free_agree']:.3f}" if "free_agree" in r else ""
         succ = (f"{r['free_success_mjx']:.3f}/{r['free_success_mujoco']:.3f}"
                 if "free_success_mjx" in r else "")
