@@ -52,6 +52,9 @@ __all__ = [
     "count_yaw_modes",
     "near_brick_actions",
     "make_grasp_target",
+    "make_grasp_pose_target",
+    "make_pose_rollout",
+    "GraspPoseRollout",
     "GRASP_BACKENDS",
 ]
 
@@ -99,15 +102,9 @@ class GraspRollout:
 
 
 @functools.lru_cache(maxsize=8)
-def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
-    """Build the MJX rollout of a batch of grasp attempts for ``config`` (cached per config,
-    so every user of one config shares one compiled function per batch size).
-
-    The returned callable is pure and deterministic: x (N, 7) -> (reward, success, info), vmapped
-    over attempts, a ``lax.scan`` over the ``config.num_steps`` physics steps; it compiles once
-    per batch size.  Any input is safe: non-finite entries are replaced by the box centre (and
-    the attempt fails, flagged ``nonfinite``), everything is clipped to the grasp7 box.
-    """
+def _simulator(config: GraspConfig):
+    """(models, outcomes): ``outcomes(x, c=None)`` is the traced batch of attempts that both
+    rollouts of ``config`` wrap (cached per config, so they share the models)."""
     models = gm.build_models(config)
     m = mjx.put_model(models.sim, impl=config.impl)
     d_template = mjx.make_data(m)
@@ -130,26 +127,25 @@ def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
         d, _ = jax.lax.scan(step, d0, ctrl)
         return d.qpos, d.qvel
 
-    rollout_obj = None
-
-    def batch(x):
-        rollout_obj._traces += 1
-        if config.matmul_precision == "default":
-            return outcomes(x)
-        with jax.default_matmul_precision(config.matmul_precision):
-            return outcomes(x)
-
-    def outcomes(x):
+    def outcomes(x, c=None):
         x = jnp.asarray(x, f32)
         if x.ndim != 2 or x.shape[1] != 7:
             raise ValueError(f"actions must have shape (N, 7), got {x.shape}")
+        brick0, centre, finite_c = brick_qpos, None, None
+        if c is not None:  # per-attempt brick poses; without them the program is unchanged
+            gm.check_contexts(c, x.shape[0], values=False)
+            c_safe, finite_c = gm.sanitize_contexts(jnp.asarray(c, f32), xp=jnp)
+            brick0 = gm.brick_start_qpos(c_safe, models.brick_qpos, xp=jnp)
+            centre = gm.brick_rest_centre(c_safe, xp=jnp)
         x_safe, finite_in = gm.sanitize_actions(x, low, high, xp=jnp)
+        if finite_c is not None:
+            finite_in = finite_in & finite_c
         pose, gap = gm.mount_pose(x_safe, xp=jnp)
-        qpos0 = gm.start_qpos(pose, brick_qpos, xp=jnp)
+        qpos0 = gm.start_qpos(pose, brick0, xp=jnp)
         dist0 = gg.check_distances(qpos0, geo, xp=jnp)  # (N, hand 3, obstacle 3)
         pen = jnp.any(dist0 < -config.penetration_tol, axis=(1, 2))
         pose = jnp.where(pen[:, None], parked[None], pose)
-        qpos0 = gm.start_qpos(pose, brick_qpos, xp=jnp)
+        qpos0 = gm.start_qpos(pose, brick0, xp=jnp)
         qpos, qvel = jax.vmap(one_attempt)(pose, gap, qpos0)
         finite_state = jnp.all(jnp.isfinite(qpos), axis=-1) & jnp.all(jnp.isfinite(qvel), axis=-1)
         qpos = jnp.where(finite_state[:, None], qpos, qpos0)
@@ -161,21 +157,97 @@ def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
         lift = jnp.where(finite_state, qpos[:, 10] - brick_z0, 0.0)
         nonfinite = ~(finite_state & finite_in)
         success = (lift >= config.success_lift) & left & right & ~pen & ~nonfinite
-        reward = gm.grasp_reward(x_safe[:, :3], success, config, xp=jnp)
+        reward = gm.grasp_reward(x_safe[:, :3], success, config, xp=jnp, centre=centre)
         info = {"lift": lift, "contact_left": left, "contact_right": right,
                 "start_penetration": pen, "nonfinite": nonfinite,
                 "brick_pos": jnp.where(finite_state[:, None], qpos[:, 8:11], 0.0)}
         return reward, success, info
 
+    return models, outcomes
+
+
+def _with_precision(config: GraspConfig, fn: Callable, *args):
+    if config.matmul_precision == "default":
+        return fn(*args)
+    with jax.default_matmul_precision(config.matmul_precision):
+        return fn(*args)
+
+
+@functools.lru_cache(maxsize=8)
+def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
+    """Build the MJX rollout of a batch of grasp attempts for ``config`` (cached per config,
+    so every user of one config shares one compiled function per batch size).
+
+    The returned callable is pure and deterministic: x (N, 7) -> (reward, success, info), vmapped
+    over attempts, a ``lax.scan`` over the ``config.num_steps`` physics steps; it compiles once
+    per batch size.  Any input is safe: non-finite entries are replaced by the box centre (and
+    the attempt fails, flagged ``nonfinite``), everything is clipped to the grasp7 box.  The
+    brick starts at its default pose; ``make_pose_rollout`` takes one pose per attempt.
+    """
+    models, outcomes = _simulator(config)
+    rollout_obj = None
+
+    def batch(x):
+        rollout_obj._traces += 1
+        return _with_precision(config, outcomes, x)
+
     rollout_obj = GraspRollout(config, batch, models)
     return rollout_obj
 
 
-def reference_rollout(x, config: GraspConfig = GraspConfig(), nthread: int | None = None):
-    """Plain-MuJoCo reference of ``make_rollout(config)(x)`` (envs/grasp_reference.py)."""
+class GraspPoseRollout(GraspRollout):
+    """The jitted batch of attempts with one brick pose per attempt (``make_pose_rollout``).
+
+    ``rollout(x, c)`` with x (N, 7) world-frame actions and c (N, 3) brick poses
+    (x, y, yaw) returns what ``GraspRollout`` does; the start test, the success test and the
+    reward's mu_t use each attempt's own brick.  Concrete contexts are checked eagerly
+    (``grasp_model.check_contexts``: shape, range; a one-line ValueError); traced ones only
+    for their shape, and a non-finite row fails its attempt, flagged ``nonfinite``.
+    """
+
+    def unjitted(self, x, c):
+        """The batch function without ``jax.jit`` (for use inside a caller's own jit)."""
+        return self._fn(x, _checked(c, x))
+
+    def __call__(self, x, c):
+        return self._jit(x, _checked(c, x))
+
+
+def _checked(c, x):
+    """c after ``check_contexts`` (values too when c is concrete)."""
+    concrete = not isinstance(c, jax.core.Tracer)
+    gm.check_contexts(c, np.shape(x)[0] if np.ndim(x) == 2 else None, values=concrete)
+    return c
+
+
+@functools.lru_cache(maxsize=8)
+def make_pose_rollout(config: GraspConfig = GraspConfig()) -> GraspPoseRollout:
+    """The MJX rollout with the brick's pose as an input: ``rollout(x, c)``, x (N, 7) world
+    actions, c (N, 3) = (x, y, yaw) of each attempt's brick (``grasp_model.brick_start_qpos``),
+    all N in one jitted batch (cached per config; compiles once per batch size).
+
+    A separate program from ``make_rollout(config)`` (which it shares the models with): the
+    contextless rollout, its outputs and its compile count are untouched.  At
+    c = DEFAULT_CONTEXT the brick starts in the settled pose bit for bit.
+    """
+    models, outcomes = _simulator(config)
+    rollout_obj = None
+
+    def batch(x, c):
+        rollout_obj._traces += 1
+        return _with_precision(config, outcomes, x, c)
+
+    rollout_obj = GraspPoseRollout(config, batch, models)
+    return rollout_obj
+
+
+def reference_rollout(x, config: GraspConfig = GraspConfig(), nthread: int | None = None,
+                      c=None):
+    """Plain-MuJoCo reference of ``make_rollout(config)(x)``, or with brick poses c (N, 3) of
+    ``make_pose_rollout(config)(x, c)`` (envs/grasp_reference.py)."""
     from envs.grasp_reference import reference_rollout as _reference
 
-    return _reference(np.asarray(x), config, nthread)
+    return _reference(np.asarray(x), config, nthread, None if c is None else np.asarray(c))
 
 
 def render_attempt(x7, config: GraspConfig = GraspConfig(), path_prefix: str = "grasp",
@@ -204,6 +276,45 @@ def count_yaw_modes(yaw: jax.Array, mask: jax.Array, num_bins: int = 36,
     return jnp.where(jnp.all(occupied), 1, runs).astype(jnp.int32)
 
 
+def _target_config(name: str, config: GraspConfig | None, kwargs: dict) -> GraspConfig:
+    """The GraspConfig of a grasp target: ``config``, or GraspConfig(**kwargs) (not both)."""
+    fields = [f.name for f in dataclasses.fields(GraspConfig)]
+    unknown = sorted(set(kwargs) - set(fields))
+    if unknown:
+        raise ValueError(f"target {name!r} takes no argument(s) {unknown}; accepted: config, backend, "
+                         f"{', '.join(fields)}")
+    if config is None:
+        return GraspConfig(**kwargs)
+    if kwargs:
+        raise ValueError(f"pass either config or GraspConfig fields, got both: {sorted(kwargs)}")
+    return config
+
+
+def _backend_rollout(config: GraspConfig, backend: str, pose: bool):
+    """The rollout of ``backend``: MJX (``make_rollout`` / ``make_pose_rollout``) or plain
+    MuJoCo behind ``jax.pure_callback`` (one object for both, c optional)."""
+    if backend == "mjx":
+        return make_pose_rollout(config) if pose else make_rollout(config)
+    if backend == "mujoco":
+        from envs.grasp_host import make_host_rollout
+
+        return make_host_rollout(config)
+    raise ValueError(f"unknown grasp backend {backend!r}; valid: {', '.join(GRASP_BACKENDS)}")
+
+
+def _outcome_metrics(r, success, info, yaw) -> dict:
+    """The grasp targets' evaluate dict; ``yaw`` is the grasp's yaw on the brick."""
+    yaw = jnp.clip(jnp.nan_to_num(yaw), -math.pi, math.pi)
+    return {
+        "success_rate": jnp.mean(success.astype(jnp.float32)),
+        "mean_reward": jnp.mean(r),
+        "mean_lift": jnp.mean(info["lift"]),
+        "start_penetration_rate": jnp.mean(info["start_penetration"].astype(jnp.float32)),
+        "nonfinite_rate": jnp.mean(info["nonfinite"].astype(jnp.float32)),
+        "num_yaw_modes": count_yaw_modes(yaw, success).astype(jnp.float32),
+    }
+
+
 def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: str = "mjx",
                       **kwargs):
     """The ``grasp7`` / ``grasp3`` targets of the registry (envs/__init__.py).
@@ -224,23 +335,8 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: 
 
     if name not in ("grasp7", "grasp3"):
         raise ValueError(f"unknown grasp target {name!r}; valid: grasp7, grasp3")
-    fields = [f.name for f in dataclasses.fields(GraspConfig)]
-    unknown = sorted(set(kwargs) - set(fields))
-    if unknown:
-        raise ValueError(f"target {name!r} takes no argument(s) {unknown}; accepted: config, backend, "
-                         f"{', '.join(fields)}")
-    if config is None:
-        config = GraspConfig(**kwargs)
-    elif kwargs:
-        raise ValueError(f"pass either config or GraspConfig fields, got both: {sorted(kwargs)}")
-    if backend == "mjx":
-        rollout = make_rollout(config)
-    elif backend == "mujoco":
-        from envs.grasp_host import make_host_rollout
-
-        rollout = make_host_rollout(config)
-    else:
-        raise ValueError(f"unknown grasp backend {backend!r}; valid: {', '.join(GRASP_BACKENDS)}")
+    config = _target_config(name, config, kwargs)
+    rollout = _backend_rollout(config, backend, pose=False)
     if name == "grasp7":
         dim, low, high = 7, GRASP7_LOW, GRASP7_HIGH
         to7 = lambda x: x  # noqa: E731
@@ -255,18 +351,63 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: 
         del key, log_prob_fn, alpha  # the simulator is the yardstick; nothing is tempered
         x7 = to7(jnp.asarray(x, jnp.float32))
         r, success, info = rollout(x7)
-        yaw = jnp.clip(jnp.nan_to_num(x7[:, 5]), -math.pi, math.pi)
-        return {
-            "success_rate": jnp.mean(success.astype(jnp.float32)),
-            "mean_reward": jnp.mean(r),
-            "mean_lift": jnp.mean(info["lift"]),
-            "start_penetration_rate": jnp.mean(info["start_penetration"].astype(jnp.float32)),
-            "nonfinite_rate": jnp.mean(info["nonfinite"].astype(jnp.float32)),
-            "num_yaw_modes": count_yaw_modes(yaw, success).astype(jnp.float32),
-        }
+        return _outcome_metrics(r, success, info, x7[:, 5])
 
     info = {"config": config, "rollout": rollout, "backend": backend, "to_grasp7": to7,
             "reference": lambda x: reference_rollout(np.asarray(to7(jnp.asarray(x))), config),
             "brick_centre": gm.BRICK_CENTRE.copy()}
     return Target(name=name, dim=dim, low=low.copy(), high=high.copy(), reward=reward,
                   evaluate=evaluate, info=info)
+
+
+def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = "mjx",
+                           **kwargs):
+    """``grasp7_pose``: the grasp7 attempt with the brick's pose on the tray as the context.
+
+    x = (px, py, pz, roll, pitch, yaw, gap) in the world frame, as for grasp7 (the user knows
+    the brick's pose, e.g. from a camera, and asks the policy for a world-frame grasp);
+    c = (x, y, yaw) of the brick (``grasp_model.brick_start_qpos``), drawn uniformly from
+    [CONTEXT_LOW, CONTEXT_HIGH) = x in [0.55, 0.65], y in [-0.05, 0.05], yaw in [-pi, pi).
+    The action box is grasp7's: a successful grasp's TCP lies within ~4 cm of the brick's
+    centre (docs/grasp.md, "The brick's pose as a context"), so [0.5, 0.7] x [-0.1, 0.1]
+    holds every such TCP for every pose in the range.  The reward is grasp7's with mu_t the
+    brick's own rest centre.
+
+    Args:
+      config: a GraspConfig; alternatively its fields as keyword arguments.
+      backend: "mjx" (``make_pose_rollout``) or "mujoco" (plain MuJoCo behind
+        ``jax.pure_callback``).
+    Returns:
+      envs.contextual.ContextTarget with reward(x (N, 7), c (N, 3)) -> (N,) float32,
+      rollout(x, c) -> (reward, success, info), sample_contexts(key, n) -> (n, 3) and
+      evaluate(key, x, c, log_prob_fn=None, alpha=1.0) -> the dict of grasp7's evaluate
+      (num_yaw_modes of the grasp's yaw on the brick, yaw - c_yaw).  Concrete contexts are
+      checked (shape, range: a ValueError); traced ones for their shape.
+    """
+    from envs.contextual import ContextTarget, uniform_contexts
+
+    config = _target_config("grasp7_pose", config, kwargs)
+    rollout = _backend_rollout(config, backend, pose=True)
+
+    def run(x, c):
+        return rollout(jnp.asarray(x, jnp.float32), c)
+
+    def reward(x, c):
+        return run(x, c)[0]
+
+    def evaluate(key, x, c, log_prob_fn=None, alpha=1.0):
+        del key, log_prob_fn, alpha  # the simulator is the yardstick; nothing is tempered
+        r, success, info = run(x, c)
+        yaw = jnp.asarray(x, jnp.float32)[:, 5] - jnp.asarray(c, jnp.float32)[:, 2]
+        return _outcome_metrics(r, success, info, jnp.mod(yaw + math.pi, 2 * math.pi) - math.pi)
+
+    info = {"config": config, "rollout": rollout, "backend": backend,
+            "reference": lambda x, c: reference_rollout(np.asarray(x), config, c=np.asarray(c)),
+            "default_context": gm.DEFAULT_CONTEXT.copy(),
+            "actions_at_pose": lambda x, c: gm.actions_at_pose(x, c, xp=jnp),
+            "actions_at_default": lambda x, c: gm.actions_at_default(x, c, xp=jnp)}
+    return ContextTarget(name="grasp7_pose", dim=7, context_dim=3, low=GRASP7_LOW.copy(),
+                         high=GRASP7_HIGH.copy(), context_low=gm.CONTEXT_LOW.copy(),
+                         context_high=gm.CONTEXT_HIGH.copy(), reward=reward, rollout=run,
+                         sample_contexts=uniform_contexts(gm.CONTEXT_LOW, gm.CONTEXT_HIGH),
+                         evaluate=evaluate, info=info)

@@ -44,19 +44,27 @@ class HostRollout:
         self.models = self._runner.models
         self.num_calls = 0
 
-    def _host(self, x):
+    def _host(self, x, c=None):
         x = np.asarray(x, np.float32)
         self.num_calls += 1
-        flat = x.reshape(-1, 7)
-        reward, success, info = self._runner(flat)
-        lead = x.shape[:-1]
+        if c is None:
+            lead = x.shape[:-1]
+            reward, success, info = self._runner(x.reshape(-1, 7))
+        else:  # under vmap either input may arrive with size-1 batch axes: broadcast them
+            c = np.asarray(c, np.float32)
+            lead = np.broadcast_shapes(x.shape[:-1], c.shape[:-1])
+            flat = np.broadcast_to(x, lead + (7,)).reshape(-1, 7)
+            flat_c = np.broadcast_to(c, lead + (3,)).reshape(-1, 3)
+            reward, success, info = self._runner(flat, flat_c, strict=False)
         out = [np.asarray(reward, np.float32).reshape(lead), np.asarray(success, bool).reshape(lead),
                np.asarray(info["lift"], np.float32).reshape(lead)]
         out += [np.asarray(info[k], bool).reshape(lead) for k in _INFO_BOOL]
         out.append(np.asarray(info["brick_pos"], np.float32).reshape(lead + (3,)))
         return tuple(out)
 
-    def __call__(self, x):
+    def __call__(self, x, c=None):
+        """x (..., 7) world actions; c: None (the default brick) or (..., 3) brick poses
+        (checked as ``GraspPoseRollout`` does: shape always, range when concrete)."""
         x = jnp.asarray(x, jnp.float32)
         if x.ndim < 2 or x.shape[-1] != 7:
             raise ValueError(f"actions must have shape (N, 7), got {x.shape}")
@@ -65,15 +73,23 @@ class HostRollout:
                   jax.ShapeDtypeStruct(lead, jnp.float32)]
         shapes += [jax.ShapeDtypeStruct(lead, jnp.bool_) for _ in _INFO_BOOL]
         shapes.append(jax.ShapeDtypeStruct(lead + (3,), jnp.float32))
-        out = jax.pure_callback(self._host, tuple(shapes), x, vmap_method="expand_dims")
+        args = (x,)
+        if c is not None:
+            if tuple(np.shape(c)) != lead + (3,):
+                raise ValueError(f"brick poses c = (x, y, yaw) must have shape {lead + (3,)} "
+                                 f"(one per action), got {tuple(np.shape(c))}")
+            if not isinstance(c, jax.core.Tracer):
+                gm.check_contexts(np.reshape(np.asarray(c), (-1, 3)))
+            args = (x, jnp.asarray(c, jnp.float32))
+        out = jax.pure_callback(self._host, tuple(shapes), *args, vmap_method="expand_dims")
         reward, success, lift = out[:3]
         info = dict(zip(_INFO_BOOL, out[3:7]))
         info["lift"] = lift
         info["brick_pos"] = out[7]
         return reward, success, info
 
-    def unjitted(self, x):
-        return self(x)
+    def unjitted(self, x, c=None):
+        return self(x, c)
 
 
 @functools.lru_cache(maxsize=4)

@@ -11,6 +11,9 @@ reference (``envs/grasp_reference.py``) share, so that both run the same attempt
 * ``control_schedule``: the open-loop controls of one attempt, written against an array
   module (numpy for the reference, jax.numpy for MJX), so the control logic is one function.
 * ``sanitize_actions`` and ``grasp_reward``: the guards and the reward r = s + r_l.
+* The brick's pose as a context (``grasp7_pose``): ``CONTEXT_LOW/HIGH``, ``check_contexts``,
+  ``sanitize_contexts``, ``brick_start_qpos``, ``brick_rest_centre`` and the planar rigid
+  motion of actions with the brick, ``actions_at_pose`` / ``actions_at_default``.
 
 One attempt (METHOD §5): the brick rests in its settled pose; the open gripper (pads 0.04 m
 from the TCP each) is placed exactly at the pose; from t = 0 the gripper servo closes towards
@@ -54,6 +57,15 @@ __all__ = [
     "grasp_reward",
     "expand_grasp3_np",
     "near_brick_actions",
+    "CONTEXT_LOW",
+    "CONTEXT_HIGH",
+    "DEFAULT_CONTEXT",
+    "check_contexts",
+    "sanitize_contexts",
+    "brick_start_qpos",
+    "brick_rest_centre",
+    "actions_at_pose",
+    "actions_at_default",
 ]
 
 #: models/ (the MJCF scene and the shipped policies): envs/models inside an installed wheel
@@ -76,6 +88,14 @@ GRASP7_LOW = np.array([0.5, -0.1, 0.0, -np.pi, -np.pi, -np.pi, 0.0], np.float32)
 GRASP7_HIGH = np.array([0.7, 0.1, 0.1, np.pi, np.pi, np.pi, MAX_OPENING], np.float32)
 GRASP3_LOW = GRASP7_LOW[[0, 1, 5]].copy()
 GRASP3_HIGH = GRASP7_HIGH[[0, 1, 5]].copy()
+
+#: The brick's pose on the tray as a context c = (x, y, yaw) (``grasp7_pose``): the centre of
+#: its bottom face within +-5 cm of the default (0.6, 0) in x and y, any yaw (the sampler
+#: draws [-pi, pi); yaw = pi is accepted, the same pose as -pi).
+CONTEXT_LOW = np.array([0.55, -0.05, -np.pi], np.float32)
+CONTEXT_HIGH = np.array([0.65, 0.05, np.pi], np.float32)
+#: The pose of the brick in the scene file and in the targets without a context.
+DEFAULT_CONTEXT = np.array([0.6, 0.0, 0.0], np.float32)
 
 _INTEGRATORS = {"euler": mujoco.mjtIntegrator.mjINT_EULER,
                 "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
@@ -406,10 +426,17 @@ def control_schedule(pose, gap, config: GraspConfig, kp, kv, mount_mass, xp=np):
 
 
 def start_qpos(pose, brick_qpos, xp=np):
-    """(N, 15) initial qpos: mount at the pose, fingers open, brick settled."""
+    """(N, 15) initial qpos: mount at the pose, fingers open, brick settled.
+
+    brick_qpos: (7,) one brick pose for every attempt, or (N, 7) one per attempt
+    (``brick_start_qpos``).
+    """
     n = pose.shape[0]
     fingers = xp.full((n, 2), _OPEN_Q, pose.dtype)
-    brick = xp.broadcast_to(xp.asarray(brick_qpos, pose.dtype)[None], (n, 7))
+    if brick_qpos.ndim == 1:
+        brick = xp.broadcast_to(xp.asarray(brick_qpos, pose.dtype)[None], (n, 7))
+    else:
+        brick = xp.asarray(brick_qpos, pose.dtype)
     return xp.concatenate([pose, fingers, brick], axis=-1)
 
 
@@ -423,19 +450,21 @@ def mount_pose(x, xp=np):
 PARKED_POSE = np.array([0.6, 0.0, 0.3, 0.0, 0.0, 0.0], np.float64)
 
 
-def grasp_reward(position, success, config: GraspConfig, xp=np):
+def grasp_reward(position, success, config: GraspConfig, xp=np, centre=None):
     """r = s + r_l (thesis §5.3).
 
     s = log(success_high) if success else log(success_low);
     r_l = log N(d; l, v) = -(d - l)^2 / (2 v) - log(2 pi v) / 2, d = |mu_g - mu_t|, mu_g the
-    TCP (action's position), mu_t the brick's rest centre ``BRICK_CENTRE``.
+    TCP (action's position), mu_t the brick's rest centre: ``BRICK_CENTRE``, or per attempt
+    ``centre`` (N, 3) (``brick_rest_centre`` of the brick poses).
 
     Args:
-      position: (N, 3) TCP.  success: (N,) bool.
+      position: (N, 3) TCP.  success: (N,) bool.  centre: None or (N, 3).
     Returns:
       (N,) reward.
     """
-    centre = xp.asarray(BRICK_CENTRE, position.dtype)
+    if centre is None:
+        centre = xp.asarray(BRICK_CENTRE, position.dtype)
     dist = xp.sqrt(xp.sum((position - centre) ** 2, axis=-1))
     s = xp.where(success, math.log(config.success_high), math.log(config.success_low))
     r_l = -(dist - config.reward_l) ** 2 / (2 * config.reward_v) \
@@ -466,3 +495,117 @@ def near_brick_actions(rng: np.random.Generator, n: int, radius: float = 0.01,
     yaw = rng.uniform(-np.pi, np.pi, size=(n, 1))
     gap = rng.uniform(0.0, MAX_OPENING, size=(n, 1))
     return np.concatenate([pos, rp, yaw, gap], axis=1).astype(np.float32)
+
+
+def check_contexts(c, num: int | None = None, *, values: bool = True) -> None:
+    """Refuse bad brick poses with a one-line ValueError.
+
+    Always: c must have shape (N, 3) (N = ``num`` when given; shapes are static, so this
+    holds for traced contexts too).  With ``values`` (concrete contexts only): every finite
+    row must lie in [CONTEXT_LOW, CONTEXT_HIGH] (compared in float32).  Non-finite rows are
+    not refused: like non-finite actions, those attempts fail, flagged ``nonfinite``.
+    """
+    shape = tuple(np.shape(c))
+    if len(shape) != 2 or shape[1] != 3 or (num is not None and shape[0] != num):
+        want = f"({num}, 3)" if num is not None else "(N, 3)"
+        raise ValueError(f"brick poses c = (x, y, yaw) must have shape {want} (one per action), "
+                         f"got {shape}")
+    if not values:
+        return
+    c = np.asarray(c, np.float32)
+    finite = np.all(np.isfinite(c), axis=1)
+    bad = finite & np.any((c < CONTEXT_LOW) | (c > CONTEXT_HIGH), axis=1)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        pose = ", ".join(f"{v:.4g}" for v in c[i])
+        raise ValueError(f"brick pose ({pose}) (row {i}) is outside the context range "
+                         f"x in [0.55, 0.65], y in [-0.05, 0.05], yaw in [-pi, pi]")
+
+
+def sanitize_contexts(c, xp=np):
+    """Guard brick poses: a row with a non-finite entry -> ``DEFAULT_CONTEXT``.
+
+    Returns (c_safe (N, 3), finite (N,) bool).  Finite poses are kept as given (no clipping:
+    a pose outside the range is still a pose on the tray floor).
+    """
+    finite = xp.all(xp.isfinite(c), axis=-1)
+    c = xp.where(finite[:, None], c, xp.asarray(DEFAULT_CONTEXT, c.dtype)[None])
+    return c, finite
+
+
+def _planar_shift(c, dtype, xp):
+    """(c_xy - default_xy) in c's own dtype, then cast: exact (Sterbenz) for c_x in [0.3, 1.2]."""
+    return (c[:, :2] - xp.asarray(DEFAULT_CONTEXT[:2], c.dtype)).astype(dtype)
+
+
+def brick_start_qpos(c, settled_qpos, xp=np, dtype=None):
+    """(N, 7) free-joint start poses of the brick at poses c (N, 3) = (x, y, yaw).
+
+    The settled pose (p_s, q_s) of the default brick is moved by the planar rigid motion
+    T(c) that takes the default pose (0.6, 0, 0) to c (the floor is flat, gravity vertical, so
+    a moved settled pose is settled):
+
+        p_xy = c_xy + Rz(yaw) (p_s,xy - (0.6, 0)),   p_z = p_s,z,
+        q = (cos(yaw/2), 0, 0, sin(yaw/2)) (x) q_s   (Hamilton product).
+
+    c_xy is formed as (0.6, 0) + (c_xy - (0.6, 0)), the difference taken in c's dtype, so
+    c = DEFAULT_CONTEXT gives the settled pose bit for bit, in float32 and float64 alike.
+    """
+    dtype = dtype or c.dtype
+    settled = xp.asarray(settled_qpos, dtype)
+    home = xp.asarray(DEFAULT_CONTEXT[:2], dtype)
+    shift = _planar_shift(c, dtype, xp)
+    yaw = c[:, 2].astype(dtype)
+    cos, sin = xp.cos(yaw), xp.sin(yaw)
+    rel = settled[:2] - home
+    px = (home[0] + shift[:, 0]) + (cos * rel[0] - sin * rel[1])
+    py = (home[1] + shift[:, 1]) + (sin * rel[0] + cos * rel[1])
+    pz = xp.broadcast_to(settled[2], px.shape)
+    cw, sw = xp.cos(0.5 * yaw), xp.sin(0.5 * yaw)
+    w, qx, qy, qz = settled[3], settled[4], settled[5], settled[6]
+    quat = [cw * w - sw * qz, cw * qx - sw * qy, cw * qy + sw * qx, cw * qz + sw * w]
+    return xp.stack([px, py, pz] + quat, axis=-1)
+
+
+def brick_rest_centre(c, xp=np, dtype=None):
+    """(N, 3) rest centre of the brick's body at poses c: ``BRICK_CENTRE`` moved to c_xy (mu_t)."""
+    dtype = dtype or c.dtype
+    shift = _planar_shift(c, dtype, xp)
+    centre = xp.asarray(BRICK_CENTRE, dtype)
+    return xp.stack([centre[0] + shift[:, 0], centre[1] + shift[:, 1],
+                     xp.broadcast_to(centre[2], shift[:, 0].shape)], axis=-1)
+
+
+def _wrap(angle, xp):
+    return xp.mod(angle + np.pi, 2 * np.pi) - np.pi
+
+
+def actions_at_pose(x, c, xp=np):
+    """Move actions (N, 7) meant for the brick at its default pose with the brick to poses c.
+
+    The planar rigid motion T(c) of ``brick_start_qpos`` applied to the hand: TCP
+    p_xy -> c_xy + Rz(c_yaw) (p_xy - (0.6, 0)), p_z kept; orientation R -> Rz(c_yaw) R, which
+    in the action's R = Rz(yaw) Ry(pitch) Rx(roll) is yaw -> wrap(yaw + c_yaw) into [-pi, pi)
+    with roll and pitch kept; gap kept.  The physics is invariant under T(c) (flat infinite
+    floor, vertical gravity, isotropic x-y mount), so a grasp that works at the default pose
+    works at c (tests/test_grasp_pose.py).
+    """
+    yaw = c[:, 2]
+    cos, sin = xp.cos(yaw), xp.sin(yaw)
+    dx, dy = x[:, 0] - DEFAULT_CONTEXT[0], x[:, 1] - DEFAULT_CONTEXT[1]
+    px = c[:, 0] + cos * dx - sin * dy
+    py = c[:, 1] + sin * dx + cos * dy
+    return xp.stack([px, py, x[:, 2], x[:, 3], x[:, 4], _wrap(x[:, 5] + yaw, xp), x[:, 6]],
+                    axis=-1).astype(x.dtype)
+
+
+def actions_at_default(x, c, xp=np):
+    """The inverse of ``actions_at_pose``: world actions for the brick at c -> the same grasps
+    relative to the brick at its default pose (e.g. yaw - c_yaw, the grasp's yaw on the brick)."""
+    yaw = c[:, 2]
+    cos, sin = xp.cos(yaw), xp.sin(yaw)
+    dx, dy = x[:, 0] - c[:, 0], x[:, 1] - c[:, 1]
+    px = DEFAULT_CONTEXT[0] + cos * dx + sin * dy
+    py = DEFAULT_CONTEXT[1] - sin * dx + cos * dy
+    return xp.stack([px, py, x[:, 2], x[:, 3], x[:, 4], _wrap(x[:, 5] - yaw, xp), x[:, 6]],
+                    axis=-1).astype(x.dtype)

@@ -81,22 +81,35 @@ class ReferenceRunner:
     def __exit__(self, *exc):
         self.close()
 
-    def prepare(self, x: np.ndarray):
-        """Guards, start test and the rollout's inputs for actions ``x`` (N, 7)."""
+    def prepare(self, x: np.ndarray, c: np.ndarray | None = None, strict: bool = True):
+        """Guards, start test and the rollout's inputs for actions ``x`` (N, 7).
+
+        c: None (the brick at its default pose) or (N, 3) brick poses (x, y, yaw), one per
+        attempt (``grasp_model.brick_start_qpos``); ``strict`` refuses poses outside the
+        context range (a ValueError), else they are simulated as given.  A non-finite pose
+        puts that brick at the default pose and its attempt fails (``finite_in`` false).
+        """
         cfg, models = self.config, self.models
         x = np.asarray(x, np.float32).astype(np.float64)
         if x.ndim != 2 or x.shape[1] != 7:
             raise ValueError(f"actions must have shape (N, 7), got {x.shape}")
+        brick0 = models.brick_qpos
+        if c is not None:
+            gm.check_contexts(c, len(x), values=strict)
+            c_safe, finite_c = gm.sanitize_contexts(np.asarray(c, np.float32))
+            brick0 = gm.brick_start_qpos(c_safe, models.brick_qpos, dtype=np.float64)
         x_safe, finite_in = gm.sanitize_actions(x, gm.GRASP7_LOW.astype(np.float64),
                                                 gm.GRASP7_HIGH.astype(np.float64))
+        if c is not None:
+            finite_in = finite_in & finite_c
         pose, gap = gm.mount_pose(x_safe)
-        qpos0 = gm.start_qpos(pose, models.brick_qpos)
+        qpos0 = gm.start_qpos(pose, brick0)
         pen = np.zeros(len(x), bool)
         for i in range(len(x)):
             pen[i] = check_contacts(models.check, self.check_data, qpos0[i], self.check_ids)[2] < \
                 -cfg.penetration_tol
         pose = np.where(pen[:, None], gm.PARKED_POSE[None], pose)
-        qpos0 = gm.start_qpos(pose, models.brick_qpos)
+        qpos0 = gm.start_qpos(pose, brick0)
         ctrl = gm.control_schedule(pose, gap, cfg, models.kp, models.kv, models.mount_mass)
         # full physics state = (time, qpos, qvel, act, ...): a reset state with qpos set
         data = self.datas[0]
@@ -114,8 +127,9 @@ class ReferenceRunner:
         self.last_rollout_seconds = time.perf_counter() - start
         return states[:, -1]
 
-    def outcomes(self, x_safe, finite_in, pen, final_state):
-        """Success test and reward from the final states (plain MuJoCo, float64)."""
+    def outcomes(self, x_safe, finite_in, pen, final_state, c: np.ndarray | None = None):
+        """Success test and reward from the final states (plain MuJoCo, float64); c: the
+        brick poses given to ``prepare`` (the reward's mu_t is each attempt's brick)."""
         cfg, models = self.config, self.models
         nq = models.sim.nq
         qpos = final_state[:, 1:1 + nq]
@@ -132,25 +146,30 @@ class ReferenceRunner:
         lift = np.where(finite_state, qpos[:, 10] - models.brick_qpos[2], 0.0)
         nonfinite = ~(finite_state & finite_in)
         success = (lift >= cfg.success_lift) & left & right & ~pen & ~nonfinite
-        reward = gm.grasp_reward(x_safe[:, :3], success, cfg)
+        centre = None
+        if c is not None:
+            c_safe, _ = gm.sanitize_contexts(np.asarray(c, np.float32))
+            centre = gm.brick_rest_centre(c_safe, dtype=np.float64)
+        reward = gm.grasp_reward(x_safe[:, :3], success, cfg, centre=centre)
         info = {"lift": lift, "contact_left": left & ~pen, "contact_right": right & ~pen,
                 "start_penetration": pen, "nonfinite": nonfinite,
                 "brick_pos": np.where(finite_state[:, None], qpos[:, 8:11], 0.0)}
         return reward, success, info
 
-    def __call__(self, x: np.ndarray):
-        x_safe, finite_in, pen, state0, ctrl = self.prepare(x)
+    def __call__(self, x: np.ndarray, c: np.ndarray | None = None, strict: bool = True):
+        x_safe, finite_in, pen, state0, ctrl = self.prepare(x, c, strict)
         final = self.simulate(state0, ctrl)
-        return self.outcomes(x_safe, finite_in, pen, final)
+        return self.outcomes(x_safe, finite_in, pen, final, c)
 
 
 def reference_rollout(x: np.ndarray, config: gm.GraspConfig = gm.GraspConfig(),
-                      nthread: int | None = None):
-    """The grasp attempts of ``x`` (N, 7) in plain MuJoCo on ``nthread`` threads (all cores).
+                      nthread: int | None = None, c: np.ndarray | None = None):
+    """The grasp attempts of ``x`` (N, 7) in plain MuJoCo on ``nthread`` threads (all cores),
+    with the brick at its default pose or, given c (N, 3), at each attempt's pose (x, y, yaw).
 
     Returns the same outcomes as the MJX rollout, in float64 numpy:
       (reward (N,), success (N,) bool, info dict of (N,) arrays: lift, contact_left,
       contact_right, start_penetration, nonfinite; brick_pos (N, 3)).
     """
     with ReferenceRunner(config, nthread) as runner:
-        return runner(x)
+        return runner(x, c)
