@@ -4,6 +4,9 @@ Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py) and grasp3, grasp7 (envs
 imported only when asked for, so the analytic targets never load MuJoCo).  A user's own
 reward becomes a target with ``target_from_reward(fn, low, high, host=...)``
 (envs/custom.py), or ``make_target(fn, low=..., high=...)``.
+
+Targets with a context c (a reward r(x, c), envs/contextual.py): ``make_context_target(name,
+**kwargs) -> ContextTarget``; names: grasp7_pose (the brick's pose on the tray, envs/grasp.py).
 """
 
 from __future__ import annotations
@@ -13,11 +16,14 @@ import inspect
 from envs.custom import target_from_reward
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
-__all__ = ["Target", "TARGET_NAMES", "GRASP_TARGET_NAMES", "make_target", "target_from_reward"]
+__all__ = ["Target", "TARGET_NAMES", "GRASP_TARGET_NAMES", "CONTEXT_TARGET_NAMES", "make_target",
+           "make_context_target", "target_from_reward"]
 
 # The simulated grasps (envs/grasp.py): a rollout and a 7-DOF grasp map in Target.info.
 GRASP_TARGET_NAMES = ("grasp3", "grasp7")
 TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar") + GRASP_TARGET_NAMES
+# Targets with a context (envs/contextual.py): reward r(x, c).
+CONTEXT_TARGET_NAMES = ("grasp7_pose",)
 
 _ANALYTIC = {
     "gmm": make_gmm,
@@ -58,3 +64,19 @@ def make_target(name, **kwargs) -> Target:
         raise ValueError(f"a reward function needs the argument(s) {missing}: its box, e.g. "
                          "make_target(fn, low=[-1, -1], high=[1, 1])")
     return factory(*args, **kwargs)
+
+
+def make_context_target(name: str, **kwargs):
+    """Build the context target ``name`` (one of ``CONTEXT_TARGET_NAMES``) with ``kwargs``.
+
+    grasp7_pose: ``envs.grasp.make_grasp_pose_target(config=None, backend="mjx", **fields)``.
+
+    Raises:
+      ValueError: unknown name (the message lists the valid ones) or keyword.
+    """
+    if name not in CONTEXT_TARGET_NAMES:
+        raise ValueError(f"unknown context target {name!r}; valid names: "
+                         f"{', '.join(CONTEXT_TARGET_NAMES)}")
+    from envs.grasp import make_grasp_pose_target  # lazy: MuJoCo/MJX only when needed
+
+    return make_grasp_pose_target(**kwargs)
