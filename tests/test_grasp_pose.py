@@ -133,6 +133,11 @@ def test_the_same_relative_grasp_works_at_every_pose(reference):
         np.testing.assert_allclose(info["brick_pos"], moved, atol=2e-3, err_msg=str(c))
         np.testing.assert_allclose(reward, base_reward, atol=1e-3, err_msg=str(c))
     assert base_success.sum() >= 3
+    # the brick is symmetric under a half turn: the same world actions at yaw and yaw - pi
+    c = np.tile(poses[0], (len(rel), 1))
+    turned = c - np.array([0.0, 0.0, PI], np.float32)
+    x = gm.actions_at_pose(rel, c)
+    np.testing.assert_array_equal(reference(x, turned)[1], reference(x, c)[1])
 
 
 def test_default_pose_is_the_contextless_attempt_bitwise(reference):
