@@ -9,13 +9,17 @@ For each physics preset and batch size it reports, on the machine it runs on:
   * the ratio MJX / plain MuJoCo (stepping alone: the fairer, harder yardstick);
   * agreement of the success flags of MJX and plain MuJoCo on 2,000 near-brick actions
     (TCP within 1 cm of the brick's centre, roll and pitch within 0.3 rad, any yaw
-    and gap) and on 2,000 such actions that start free of penetration;
+    and gap) and on 2,000 such actions that start free of penetration; with
+    ``--poses=default,random`` also with the brick at a random pose per attempt (grasp7_pose:
+    the same near-brick draws moved with poses uniform over the context range, MJX's
+    ``make_pose_rollout`` against the reference with the same poses);
   * optionally PyBullet on one core, the thesis's engine (``--pybullet``; needs the ``bench``
     extra), the same scene from primitives (benchmarks/grasp_pybullet.py).
 
 Usage:
   python benchmarks/grasp_sim.py --presets=default --batches=2000,8192 --agreement=2000
   python benchmarks/grasp_sim.py --presets=default,it4 --batches=256 --agreement=0   # CPU
+  python benchmarks/grasp_sim.py --batches=200 --agreement=200 --skip_timing --poses=default,random
 A markdown table is printed last; ``--json`` appends one JSON line per measurement.
 """
 
@@ -91,15 +95,41 @@ PRESETS = {
 
 def near_brick_sets(runner, n: int, seed: int = 0):
     """(agreement set (n, 7), free-start set (n, 7)) of near-brick actions."""
+    agree, _, free, _ = _near_brick_sets(runner, n, seed, poses=False)
+    return agree, free
+
+
+def near_brick_pose_sets(runner, n: int, seed: int = 0):
+    """(agreement set (n, 7), its brick poses (n, 3), free-start set, its poses): the draws of
+    ``near_brick_sets`` (the same relative grasps for the same seed) moved with brick poses
+    uniform over the context range (``grasp_model.actions_at_pose``); "free" is judged at
+    each attempt's own pose."""
+    return _near_brick_sets(runner, n, seed, poses=True)
+
+
+def _near_brick_sets(runner, n: int, seed: int, poses: bool):
     from envs import grasp_model as gm
 
     rng = np.random.default_rng(seed)
-    agree = gm.near_brick_actions(rng, n)
-    free = []
-    while sum(len(f) for f in free) < n:
-        x = gm.near_brick_actions(rng, 4 * n)
-        free.append(x[~runner.prepare(x)[2]])
-    return agree, np.concatenate(free)[:n]
+    pose_rng = np.random.default_rng([seed, 1])
+
+    def draw(m):
+        x = gm.near_brick_actions(rng, m)
+        if not poses:
+            return x, None
+        c = pose_rng.uniform(gm.CONTEXT_LOW, gm.CONTEXT_HIGH, (m, 3)).astype(np.float32)
+        return gm.actions_at_pose(x, c), c
+
+    agree, c_agree = draw(n)
+    free, c_free, have = [], [], 0
+    while have < n:
+        x, c = draw(4 * n)
+        keep = ~runner.prepare(x, c)[2]
+        free.append(x[keep])
+        c_free.append(c[keep] if poses else None)
+        have += int(keep.sum())
+    free = np.concatenate(free)[:n]
+    return agree, c_agree, free, np.concatenate(c_free)[:n] if poses else None
 
 
 def time_mjx(rollout, x, repeats: int):
@@ -145,20 +175,26 @@ def device_name() -> str:
     return f"{device.platform}:{getattr(device, 'device_kind', device.platform)}"
 
 
-def mjx_success(rollout, x, chunk: int) -> np.ndarray:
-    """MJX success flags of x (N, 7), the batch fixed at ``chunk`` (the last one padded)."""
+def mjx_success(rollout, x, chunk: int, c=None) -> np.ndarray:
+    """MJX success flags of x (N, 7) [at brick poses c (N, 3)], the batch fixed at ``chunk``
+    (the last one padded)."""
     import jax
 
-    pad = (-len(x)) % chunk
-    xp = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
-    return np.concatenate([np.asarray(jax.block_until_ready(rollout(xp[i:i + chunk]))[1])
-                           for i in range(0, len(xp), chunk)])[:len(x)]
+    def padded(a):
+        pad = (-len(a)) % chunk
+        return np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a
+
+    inputs = [padded(x)] + ([] if c is None else [padded(c)])
+    return np.concatenate([np.asarray(jax.block_until_ready(
+        rollout(*(a[i:i + chunk] for a in inputs)))[1])
+        for i in range(0, len(inputs[0]), chunk)])[:len(x)]
 
 
-def agreement(rollout, runner, x, chunk: int):
-    """Share of equal success flags, MJX vs plain MuJoCo, with the MJX batch fixed at chunk."""
-    success = mjx_success(rollout, x, chunk)
-    _, ref_success, ref_info = runner(x)
+def agreement(rollout, runner, x, chunk: int, c=None):
+    """Share of equal success flags, MJX vs plain MuJoCo, with the MJX batch fixed at chunk
+    (at brick poses c when given: ``rollout`` is then a pose rollout)."""
+    success = mjx_success(rollout, x, chunk, c)
+    _, ref_success, ref_info = runner(x, c)
     return {"agree": float(np.mean(success == ref_success)),
             "success_mjx": float(success.mean()), "success_mujoco": float(ref_success.mean()),
             "start_penetration": float(ref_info["start_penetration"].mean())}
@@ -180,8 +216,14 @@ def main(argv=None) -> int:
                         help="skip remaining presets after this many seconds (0: none)")
     parser.add_argument("--skip_timing", action="store_true",
                         help="agreement only (batch = the MJX chunk size), e.g. on a CPU")
+    parser.add_argument("--poses", default="default",
+                        help="brick poses of the agreement sets: default, random (one per "
+                             "attempt, uniform over grasp7_pose's range) or both")
     parser.add_argument("--json", default="")
     args = parser.parse_args(argv)
+    pose_modes = [p for p in args.poses.split(",") if p]
+    if not pose_modes or set(pose_modes) - {"default", "random"}:
+        parser.error(f"--poses takes default, random or both, got {args.poses!r}")
 
     import jax
 
@@ -233,10 +275,20 @@ def main(argv=None) -> int:
                                   mujoco_steps_s=batch * steps / step_s,
                                   mujoco_total_attempts_s=batch / total_s,
                                   ratio=step_s / mjx_s)
-                if args.agreement and batch == batches[0]:
+                if args.agreement and batch == batches[0] and "default" in pose_modes:
                     for name, xs in (("all", agree_set), ("free", free_set)):
                         for key, value in agreement(rollout, runner, xs, batch).items():
                             record[f"{name}_{key}"] = value
+                if args.skip_timing and "default" not in pose_modes:
+                    continue
+                emit(record)
+            if args.agreement and "random" in pose_modes:
+                pose_rollout = grasp.make_pose_rollout(config)
+                x_all, c_all, x_free, c_free = near_brick_pose_sets(runner, args.agreement)
+                record = dict(preset=preset, batch=batches[0], steps=steps, poses="random")
+                for name, xs, cs in (("all", x_all, c_all), ("free", x_free, c_free)):
+                    for key, value in agreement(pose_rollout, runner, xs, batches[0], cs).items():
+                        record[f"{name}_{key}"] = value
                 emit(record)
     if args.pybullet:
         from benchmarks import grasp_pybullet
@@ -270,7 +322,8 @@ def main(argv=None) -> int:
         agree_f = f"{r['free_agree']:.3f}" if "free_agree" in r else ""
         succ = (f"{r['free_success_mjx']:.3f}/{r['free_success_mujoco']:.3f}"
                 if "free_success_mjx" in r else "")
-        print(f"| {r['preset']} | {r['batch']} | {r['steps']} | {r['compile_s']:.1f} | "
+        label = r["preset"] + (" (random brick poses)" if r.get("poses") == "random" else "")
+        print(f"| {label} | {r['batch']} | {r['steps']} | {r['compile_s']:.1f} | "
               f"{r['mjx_attempts_s']:,.0f} | {r['mjx_steps_s']:,.0f} | "
               f"{r['mujoco_attempts_s']:,.0f} | {r['mujoco_total_attempts_s']:,.0f} | "
               f"{r['ratio']:.2f} | {agree_i} | {agree_f} | {succ} |")
