@@ -9,7 +9,7 @@ same chunk again, compiled (``jax.block_until_ready``). The physics preset is on
 ``benchmarks/grasp_sim.py``'s ``PRESETS``.
 
 Usage (a GPU machine; on a CPU use --epochs=2 --batch=200):
-  python benchmarks/grasp_train_step.py --preset=default --epochs=10 --seeds=4 --json=out.jsonl
+  python benchmarks/grasp_train_step.py --preset=default --epochs=10 --seeds=4 --nested --json=out.jsonl
 """
 
 from __future__ import annotations
@@ -43,14 +43,26 @@ def _timed(fn):
     return out, time.perf_counter() - start
 
 
-def time_backend(backend: str, preset: str, batch: int, epochs: int, seeds: int):
-    """(compile s, s per epoch) of ``epochs`` epochs, one run (seeds = 1) or vmapped seeds."""
+def time_backend(backend: str, preset: str, batch: int, epochs: int, seeds: int,
+                 nested: bool = False):
+    """(compile s, s per epoch) of ``epochs`` epochs, one run (seeds = 1) or vmapped seeds.
+
+    ``nested`` (MJX only): the ablation of the rollout's merged vmap rule — the seeds' vmap is
+    left to JAX's batching of every simulator operation over (seeds, attempts).
+    """
     import jax
 
     from experiments import configs
     from flowps_jax import sweep as sweep_lib
 
     built = configs.build(_config(backend, preset, batch))
+    rollout = built.target.info["rollout"]
+    if nested:
+        merged_jit, rollout._jit = rollout._jit, jax.jit(rollout._batch_fn)
+        try:
+            return time_backend(backend, preset, batch, epochs, seeds)
+        finally:
+            rollout._jit = merged_jit
     if seeds == 1:
         run_chunk = jax.jit(built.trainer.run_chunk, static_argnums=1)
         state = jax.jit(built.trainer.init)(jax.random.key(0), built.hyper)
@@ -74,6 +86,8 @@ def main(argv=None) -> int:
     parser.add_argument("--epochs", type=int, default=10, help="epochs per timed chunk")
     parser.add_argument("--seeds", type=int, default=1, help="also this many vmapped seeds")
     parser.add_argument("--backends", default="mjx,mujoco")
+    parser.add_argument("--nested", action="store_true",
+                        help="also time the vmapped MJX program without the merged vmap rule")
     parser.add_argument("--json", default="")
     args = parser.parse_args(argv)
     from benchmarks.grasp_sim import device_name, preset_names
@@ -86,17 +100,21 @@ def main(argv=None) -> int:
     device = device_name()
     print(f"# {device}; host threads {os.cpu_count()}", flush=True)
     rows = []
-    for seeds in sorted({1, args.seeds}):
-        for backend in args.backends.split(","):
-            compile_s, per_epoch = time_backend(backend, args.preset, args.batch, args.epochs, seeds)
-            rec = dict(preset=args.preset, backend=backend, seeds=seeds, batch=args.batch,
-                       epochs=args.epochs, compile_s=compile_s, s_per_epoch=per_epoch,
-                       device=device, threads=os.cpu_count())
-            rows.append(rec)
-            print(json.dumps(rec), flush=True)
-            if args.json:
-                with open(args.json, "a") as f:
-                    f.write(json.dumps(rec) + "\n")
+    runs = [(seeds, backend, False) for seeds in sorted({1, args.seeds})
+            for backend in args.backends.split(",")]
+    if args.nested and args.seeds > 1 and "mjx" in args.backends.split(","):
+        runs.append((args.seeds, "mjx", True))
+    for seeds, backend, nested in runs:
+        compile_s, per_epoch = time_backend(backend, args.preset, args.batch, args.epochs,
+                                            seeds, nested)
+        rec = dict(preset=args.preset, backend=backend + ("-nested" if nested else ""),
+                   seeds=seeds, batch=args.batch, epochs=args.epochs, compile_s=compile_s,
+                   s_per_epoch=per_epoch, device=device, threads=os.cpu_count())
+        rows.append(rec)
+        print(json.dumps(rec), flush=True)
+        if args.json:
+            with open(args.json, "a") as f:
+                f.write(json.dumps(rec) + "\n")
     print("\n| preset | seeds x batch | backend | compile s | s / epoch | MuJoCo / MJX |")
     print("|---|---|---|---|---|---|")
     for r in rows:

@@ -37,6 +37,7 @@ from envs import grasp_geometry as gg
 from envs import grasp_model as gm
 from envs.grasp_model import (GRASP3_HIGH, GRASP3_LOW, GRASP7_HIGH, GRASP7_LOW,
                               GraspConfig, near_brick_actions)
+from flowps_jax.batching import merge_vmap_axes
 
 __all__ = [
     "GraspConfig",
@@ -76,15 +77,20 @@ class GraspRollout:
     info holds (N,) arrays ``lift`` (rise of the brick's centre, m), ``contact_left``,
     ``contact_right``, ``start_penetration``, ``nonfinite`` and (N, 3) ``brick_pos`` (final
     brick centre).  ``num_traces`` counts how often the batch function was traced (once per
-    batch size and dtype, for the compile-once test).
+    batch size and dtype, for the compile-once test), ``traced_shapes`` records the shapes.
+    Under ``jax.vmap`` (seeds or hyperparameters of a sweep) the vmapped axes are merged into
+    the attempt axis (``flowps_jax.batching.merge_vmap_axes``): S configurations of N attempts
+    run as one rollout of S*N attempts, the same program as a single larger batch.
     """
 
     def __init__(self, config: GraspConfig, fn: Callable, models: gm.GraspModels):
         self.config = config
         self.models = models
-        self._fn = fn
-        self._jit = jax.jit(fn)
+        self._batch_fn = fn  # without the merged vmap rule (benchmarks' ablation)
+        self._fn = merge_vmap_axes(fn)
+        self._jit = jax.jit(self._fn)
         self._traces = 0
+        self.traced_shapes: list[tuple[int, ...]] = []
 
     @property
     def num_traces(self) -> int:
@@ -134,6 +140,7 @@ def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
 
     def batch(x):
         rollout_obj._traces += 1
+        rollout_obj.traced_shapes.append(tuple(x.shape))
         if config.matmul_precision == "default":
             return outcomes(x)
         with jax.default_matmul_precision(config.matmul_precision):

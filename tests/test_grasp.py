@@ -159,6 +159,14 @@ def test_compiles_once_per_batch_size(rollout, hand_cases):
     assert grasp.make_rollout(grasp.GraspConfig()) is rollout  # shared per config
 
 
+def test_vmapped_rollout_is_one_flat_batch(rollout):
+    """Seeds vmapped over the rollout (a sweep) trace it as one batch of seeds x attempts."""
+    x = jnp.asarray(CASES).reshape(2, 4, 7)
+    out = jax.eval_shape(jax.vmap(rollout), x)
+    assert rollout.traced_shapes[-1] == (8, 7)
+    assert out[0].shape == (2, 4) and out[2]["brick_pos"].shape == (2, 4, 3)
+
+
 def test_bad_shapes_raise(rollout):
     with pytest.raises(ValueError, match="shape"):
         rollout(jnp.zeros((BATCH, 6)))
