@@ -37,6 +37,7 @@ from envs import grasp_geometry as gg
 from envs import grasp_model as gm
 from envs.grasp_model import (GRASP3_HIGH, GRASP3_LOW, GRASP7_HIGH, GRASP7_LOW,
                               GraspConfig, near_brick_actions)
+from flowps_jax.batching import merge_vmap_axes
 
 __all__ = [
     "GraspConfig",
@@ -79,15 +80,20 @@ class GraspRollout:
     info holds (N,) arrays ``lift`` (rise of the brick's centre, m), ``contact_left``,
     ``contact_right``, ``start_penetration``, ``nonfinite`` and (N, 3) ``brick_pos`` (final
     brick centre).  ``num_traces`` counts how often the batch function was traced (once per
-    batch size and dtype, for the compile-once test).
+    batch size and dtype, for the compile-once test), ``traced_shapes`` records the shapes.
+    Under ``jax.vmap`` (seeds or hyperparameters of a sweep) the vmapped axes are merged into
+    the attempt axis (``flowps_jax.batching.merge_vmap_axes``): S configurations of N attempts
+    run as one rollout of S*N attempts, the same program as a single larger batch.
     """
 
     def __init__(self, config: GraspConfig, fn: Callable, models: gm.GraspModels):
         self.config = config
         self.models = models
-        self._fn = fn
-        self._jit = jax.jit(fn)
+        self._batch_fn = fn  # without the merged vmap rule (benchmarks' ablation)
+        self._fn = merge_vmap_axes(fn)
+        self._jit = jax.jit(self._fn)
         self._traces = 0
+        self.traced_shapes: list[tuple[int, ...]] = []
 
     @property
     def num_traces(self) -> int:
@@ -189,6 +195,7 @@ def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
 
     def batch(x):
         rollout_obj._traces += 1
+        rollout_obj.traced_shapes.append(tuple(x.shape))
         return _with_precision(config, outcomes, x)
 
     rollout_obj = GraspRollout(config, batch, models)
@@ -202,22 +209,27 @@ class GraspPoseRollout(GraspRollout):
     (x, y, yaw) returns what ``GraspRollout`` does; the start test, the success test and the
     reward's mu_t use each attempt's own brick.  Concrete contexts are checked eagerly
     (``grasp_model.check_contexts``: shape, range; a one-line ValueError); traced ones only
-    for their shape, and a non-finite row fails its attempt, flagged ``nonfinite``.
+    for their shape, and a non-finite row fails its attempt, flagged ``nonfinite``.  The
+    batch function takes the two as one (N, 10) array [x, c], so that under ``jax.vmap`` the
+    vmapped axes merge into the attempt axis as for ``GraspRollout`` (``merge_vmap_axes``).
     """
 
     def unjitted(self, x, c):
         """The batch function without ``jax.jit`` (for use inside a caller's own jit)."""
-        return self._fn(x, _checked(c, x))
+        return self._fn(_packed(x, c))
 
     def __call__(self, x, c):
-        return self._jit(x, _checked(c, x))
+        return self._jit(_packed(x, c))
 
 
-def _checked(c, x):
-    """c after ``check_contexts`` (values too when c is concrete)."""
+def _packed(x, c):
+    """[x, c] (N, 10) float32 after ``check_contexts`` (values too when c is concrete)."""
+    x = jnp.asarray(x, jnp.float32)
     concrete = not isinstance(c, jax.core.Tracer)
-    gm.check_contexts(c, np.shape(x)[0] if np.ndim(x) == 2 else None, values=concrete)
-    return c
+    gm.check_contexts(c, x.shape[0] if x.ndim == 2 else None, values=concrete)
+    if x.ndim != 2 or x.shape[1] != 7:
+        raise ValueError(f"actions must have shape (N, 7), got {x.shape}")
+    return jnp.concatenate([x, jnp.asarray(c, jnp.float32)], axis=1)
 
 
 @functools.lru_cache(maxsize=8)
@@ -233,9 +245,10 @@ def make_pose_rollout(config: GraspConfig = GraspConfig()) -> GraspPoseRollout:
     models, outcomes = _simulator(config)
     rollout_obj = None
 
-    def batch(x, c):
+    def batch(xc):
         rollout_obj._traces += 1
-        return _with_precision(config, outcomes, x, c)
+        rollout_obj.traced_shapes.append(tuple(xc.shape))
+        return _with_precision(config, outcomes, xc[:, :7], xc[:, 7:])
 
     rollout_obj = GraspPoseRollout(config, batch, models)
     return rollout_obj

@@ -60,10 +60,10 @@ def pose_rollout():
 
 @pytest.fixture(scope="module")
 def mjx_cases(pose_rollout):
-    """The MJX outcomes of RELATIVE moved to POSES (the non-finite row through the jitted
-    program itself: the eager call refuses nothing non-finite, but this is the traced guard)."""
+    """The MJX outcomes of RELATIVE moved to POSES (a non-finite pose is not refused: its
+    attempt fails, flagged, like a non-finite action's)."""
     x = gm.actions_at_pose(RELATIVE, np.nan_to_num(POSES))
-    reward, success, info = pose_rollout._jit(jnp.asarray(x), jnp.asarray(POSES))
+    reward, success, info = pose_rollout(jnp.asarray(x), jnp.asarray(POSES))
     return x, (np.asarray(reward), np.asarray(success), {k: np.asarray(v) for k, v in info.items()})
 
 
@@ -105,13 +105,28 @@ def test_mjx_near_brick_agreement_at_random_poses(pose_rollout, reference):
     free = ~reference.prepare(x, c)[2]
     x, c = x[free][:32], c[free][:32]
     assert len(x) == 32
-    success = np.concatenate([np.asarray(pose_rollout(jnp.asarray(x[i:i + BATCH]),
-                                                      jnp.asarray(c[i:i + BATCH]))[1])
-                              for i in range(0, 32, BATCH)])
+    success, traces = [], []
+    for i in range(0, 32, BATCH):
+        out = pose_rollout(jnp.asarray(x[i:i + BATCH]), jnp.asarray(c[i:i + BATCH]))
+        success.append(np.asarray(out[1]))
+        traces.append(pose_rollout.num_traces)
+    success = np.concatenate(success)
     _, ref_success, _ = reference(x, c)
     assert 0.05 < ref_success.mean() < 0.95  # successes and failures are both common
     assert np.mean(success == ref_success) >= 0.9
-    assert pose_rollout.num_traces == 1  # one program for every pose
+    assert len(set(traces)) == 1  # one program for every pose
+
+
+def test_vmapped_pose_rollout_is_one_flat_batch(pose_rollout):
+    """Seeds vmapped over the pose rollout trace it as one batch of seeds x attempts, with the
+    poses vmapped too or shared."""
+    x = jnp.asarray(RELATIVE).reshape(2, 4, 7)
+    c = jnp.asarray(np.nan_to_num(POSES)).reshape(2, 4, 3)
+    out = jax.eval_shape(jax.vmap(pose_rollout), x, c)
+    assert pose_rollout.traced_shapes[-1] == (8, 10)
+    assert out[0].shape == (2, 4) and out[2]["brick_pos"].shape == (2, 4, 3)
+    out = jax.eval_shape(jax.vmap(pose_rollout, in_axes=(0, None)), x, c[0])
+    assert pose_rollout.traced_shapes[-1] == (8, 10) and out[1].shape == (2, 4)
 
 
 def test_the_same_relative_grasp_works_at_every_pose(reference):
