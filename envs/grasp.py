@@ -225,8 +225,7 @@ class GraspPoseRollout(GraspRollout):
 def _packed(x, c):
     """[x, c] (N, 10) float32 after ``check_contexts`` (values too when c is concrete)."""
     x = jnp.asarray(x, jnp.float32)
-    concrete = not isinstance(c, jax.core.Tracer)
-    gm.check_contexts(c, x.shape[0] if x.ndim == 2 else None, values=concrete)
+    gm.check_contexts_if_concrete(c, x.shape[0] if x.ndim == 2 else None)
     if x.ndim != 2 or x.shape[1] != 7:
         raise ValueError(f"actions must have shape (N, 7), got {x.shape}")
     return jnp.concatenate([x, jnp.asarray(c, jnp.float32)], axis=1)

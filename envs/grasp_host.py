@@ -78,9 +78,9 @@ class HostRollout:
             if tuple(np.shape(c)) != lead + (3,):
                 raise ValueError(f"brick poses c = (x, y, yaw) must have shape {lead + (3,)} "
                                  f"(one per action), got {tuple(np.shape(c))}")
-            if not isinstance(c, jax.core.Tracer):
-                gm.check_contexts(np.reshape(np.asarray(c), (-1, 3)))
-            args = (x, jnp.asarray(c, jnp.float32))
+            c = jnp.asarray(c, jnp.float32)
+            gm.check_contexts_if_concrete(jnp.reshape(c, (-1, 3)))
+            args = (x, c)
         out = jax.pure_callback(self._host, tuple(shapes), *args, vmap_method="expand_dims")
         reward, success, lift = out[:3]
         info = dict(zip(_INFO_BOOL, out[3:7]))

@@ -61,6 +61,7 @@ __all__ = [
     "CONTEXT_HIGH",
     "DEFAULT_CONTEXT",
     "check_contexts",
+    "check_contexts_if_concrete",
     "sanitize_contexts",
     "brick_start_qpos",
     "brick_rest_centre",
@@ -520,6 +521,19 @@ def check_contexts(c, num: int | None = None, *, values: bool = True) -> None:
         pose = ", ".join(f"{v:.4g}" for v in c[i])
         raise ValueError(f"brick pose ({pose}) (row {i}) is outside the context range "
                          f"x in [0.55, 0.65], y in [-0.05, 0.05], yaw in [-pi, pi]")
+
+
+def check_contexts_if_concrete(c, num: int | None = None) -> None:
+    """``check_contexts`` with the values when c is concrete, the shape alone when c is a JAX
+    tracer (inside jit or vmap, where values cannot raise)."""
+    import jax  # only here: the model module itself needs no JAX
+
+    try:
+        values = np.asarray(c)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        check_contexts(c, num, values=False)
+        return
+    check_contexts(values, num)
 
 
 def sanitize_contexts(c, xp=np):
