@@ -380,9 +380,10 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
     the brick's pose, e.g. from a camera, and asks the policy for a world-frame grasp);
     c = (x, y, yaw) of the brick (``grasp_model.brick_start_qpos``), drawn uniformly from
     [CONTEXT_LOW, CONTEXT_HIGH) = x in [0.55, 0.65], y in [-0.05, 0.05], yaw in [-pi, pi).
-    The action box is grasp7's: a successful grasp's TCP lies within ~4 cm of the brick's
-    centre (docs/grasp.md, "The brick's pose as a context"), so [0.5, 0.7] x [-0.1, 0.1]
-    holds every such TCP for every pose in the range.  The reward is grasp7's with mu_t the
+    The action box is grasp7's: a successful grasp's TCP lies within 41 mm of the brick's
+    centre in x-y (the brick must start between the open pads; 32.9 mm the farthest measured,
+    docs/grasp.md, "The brick's pose as a context"), so [0.5, 0.7] x [-0.1, 0.1] holds every
+    such TCP for every pose in the range.  The reward is grasp7's with mu_t the
     brick's own rest centre.
 
     Args:
