@@ -1,21 +1,37 @@
-"""benchmarks/sweep.py and benchmarks/sensitivity.py: bad flags are one-line errors (exit 2), before any work."""
+"""benchmarks/sweep.py and benchmarks/sensitivity.py: bad flags are one-line errors (exit 2), before any work.
+
+The command lines of each script run in one interpreter (tests/cli_driver.py), each exactly as
+its own command line would."""
 
 import os
-import subprocess
-import sys
 
 import pytest
 
+from tests.cli_driver import drive
 
-@pytest.mark.parametrize("module, args, message", [
+CASES = [
     ("benchmarks.sweep", ["--epochs=-3"], "sweep.py: error: --epochs must be a positive integer, got -3"),
     ("benchmarks.sweep", ["--batch=0"], "sweep.py: error: --batch must be a positive integer, got 0"),
     ("benchmarks.sweep", ["--seeds=0"], "sweep.py: error: --seeds must be a positive integer, got 0"),
     ("benchmarks.sensitivity", ["--epochs=0"], "sensitivity.py: error: --epochs must be a positive integer, got 0"),
-])
-def test_bad_flags_are_one_line_errors(module, args, message):
-    proc = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines()[-1] == message
-    assert "Traceback" not in proc.stderr
+]
+
+
+@pytest.fixture(scope="module")
+def results():
+    """(exit code, stdout, stderr) of every case, one driver process per script."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    out = {}
+    for module in dict.fromkeys(m for m, _, _ in CASES):
+        picked = [i for i, (m, _, _) in enumerate(CASES) if m == module]
+        out.update(zip(picked, drive(module, [CASES[i][1] for i in picked], env, timeout=240)))
+    return out
+
+
+@pytest.mark.parametrize("case", range(len(CASES)), ids=[f"{m}{a}" for m, a, _ in CASES])
+def test_bad_flags_are_one_line_errors(case, results):
+    _, _, message = CASES[case]
+    code, _, err = results[case]
+    assert code == 2
+    assert err.strip().splitlines()[-1] == message
+    assert "Traceback" not in err

@@ -23,14 +23,16 @@ from experiments import configs, sample as sample_mod
 from experiments import train as train_mod
 from flowps_jax import checkpoint as ckpt
 from flowps_jax import plotting
+from tests.cli_driver import drive
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 TINY_FLAGS = ["--flow=affine", "--num_layers=2", "--hidden=8", "--surrogate_hidden=8", "--batch=32",
               "--inner_iters=2", "--buffer_size=16", "--decay_epochs=20", "--eval_samples=64", "--plot_samples=64",
               "--pretrain_steps=0", "--progress=false"]
-# 40 chunks of 5 epochs and 20 checkpoints: a kill after the first one lands mid-run
-RUN_FLAGS = TINY_FLAGS + ["--epochs=200", "--chunk=5", "--checkpoint_every=10"]
+# 10 chunks of 5 epochs and 5 checkpoints: a kill right after the first one lands mid-run
+# (four more saves, the final evaluation and the figures are still to come)
+RUN_FLAGS = TINY_FLAGS + ["--epochs=50", "--chunk=5", "--checkpoint_every=10"]
 
 
 @pytest.fixture(scope="module")
@@ -81,12 +83,12 @@ def test_outputs_of_a_run(baseline):
     cfg = json.loads((baseline / "config.json").read_text())
     assert cfg["batch"] == 32 and cfg["flow"] == "affine" and "epochs" not in cfg
     records = train_mod.read_jsonl(str(baseline / "metrics.jsonl"))
-    assert [r["epoch"] for r in records] == list(range(5, 201, 5))
+    assert [r["epoch"] for r in records] == list(range(5, 51, 5))
     assert {"reward_mean", "loss", "alpha", "buffer_fill"} <= set(records[0])
     final = json.loads((baseline / "metrics.json").read_text())
-    assert final["epoch"] == 200 and final["num_evaluations"] == 200 * 32
+    assert final["epoch"] == 50 and final["num_evaluations"] == 50 * 32
     assert {"coverage", "precision", "emc", "mmd2", "forward_kl"} <= set(final)
-    assert ckpt.latest_step(baseline) == 200
+    assert ckpt.latest_step(baseline) == 50
     for name in ("policy.png", "curves.png"):
         assert (baseline / name).stat().st_size > 10_000
 
@@ -103,7 +105,7 @@ def test_killed_and_resumed_run_equals_uninterrupted(baseline, tmp_path, env):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGKILL, err[-3000:]
     step = ckpt.latest_step(workdir)
-    assert step is not None and step < 200, f"the kill came too late (step {step})"
+    assert step is not None and step < 50, f"the kill came too late (step {step})"
     assert not (workdir / "metrics.json").exists()
 
     res = _cli("train", RUN_FLAGS + [f"--workdir={workdir}"], env, timeout=600)
@@ -130,43 +132,12 @@ def _snapshot(path):
             (os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)}
 
 
-# Runs several invocations of one script in one process, each exactly as its command
-# line does (absl's app.run on freshly parsed flags), and reports the exit code, stdout
-# and stderr of each: one interpreter start instead of one per case.
-_DRIVER = r"""
-import contextlib, importlib, io, json, sys
-from absl import app, flags
-script, cases = sys.argv[1], json.loads(sys.argv[2])
-module = importlib.import_module("experiments." + script)
-module._define_flags()
-results = []
-for args in cases:
-    flags.FLAGS.unparse_flags()
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            app.run(module.main, argv=[script + ".py", *args])
-        except SystemExit as exit_:
-            code = exit_.code
-    results.append([code, out.getvalue(), err.getvalue()])
-print(json.dumps(results))
-"""
-
-
-def _drive(script, cases, env):
-    res = subprocess.run([sys.executable, "-c", _DRIVER, script, json.dumps(cases)], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr[-3000:]
-    return json.loads(res.stdout.strip().splitlines()[-1])
-
-
 def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, tmp_path, env):
     other = tmp_path / "other"
     shutil.copytree(baseline, other)
     corrupt = tmp_path / "corrupt"
     shutil.copytree(baseline, corrupt)
-    for d, _, files in os.walk(corrupt / "checkpoints" / "200" / "state"):
+    for d, _, files in os.walk(corrupt / "checkpoints" / "50" / "state"):
         for f in files:
             if os.path.basename(d) == "d":
                 with open(os.path.join(d, f), "wb") as fh:
@@ -182,20 +153,20 @@ def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, tmp_path, en
          "the box has 3 dimensions but target 'gmm' has 2"),
         (RUN_FLAGS + ["--beta=2", f"--workdir={other}"], 1,
          "holds a run of another configuration: beta=20.0 there, 2.0 requested"),
-        (RUN_FLAGS + ["--epochs=300", f"--workdir={corrupt}"], 1, "state of checkpoint"),
+        (RUN_FLAGS + ["--epochs=70", f"--workdir={corrupt}"], 1, "state of checkpoint"),
         (RUN_FLAGS + [f"--workdir={done}"], 0, None),  # a complete run: no error, nothing rewritten
     ]
-    results = _drive("train", [c[0] for c in cases], env)
+    results = drive("experiments.train", [c[0] for c in cases], env)  # one interpreter for all (tests/cli_driver.py)
     for (args, code, message), (got, out, err) in zip(cases, results):
         assert got == code, (args, got, err[-2000:])
         if message is not None:
             last = _last_line(err)
             assert last.startswith("train.py: error: ") and message in last, (args, last)
-    assert "is complete at epoch 200" in results[-1][1]
+    assert "is complete at epoch 50" in results[-1][1]
     for name in ("a", "b", "c", "d"):
         assert not (tmp_path / name).exists()
     assert _snapshot(other) == before and _snapshot(done) == before_done
-    assert ckpt.latest_step(corrupt) == 200 and not (corrupt / "checkpoints" / "300").exists()
+    assert ckpt.latest_step(corrupt) == 50 and not (corrupt / "checkpoints" / "70").exists()
 
     # the real command line of sample.py, on a directory without a checkpoint
     empty = tmp_path / "empty"

@@ -6,10 +6,7 @@ the batched values), ``sweep.make_grid``, ``GridRunner.init`` (before its jit) a
 ``configs.validate``. Only values that are already traced pass unchecked.
 """
 
-import json
 import os
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -22,6 +19,7 @@ from flowps_jax import sweep as sweep_lib
 from flowps_jax.buffer import PC_MAX
 from flowps_jax.flows import make_flow
 from flowps_jax.train import HYPER_RULES, Hyper, TrainConfig, _checked, check_hyper, default_hyper, make_trainer
+from tests.cli_driver import drive
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -134,25 +132,9 @@ def test_cli_refuses_a_bad_grid_with_one_line_and_writes_nothing(tmp_path):
         (["--stop_after_s=0"], "--stop_after_s must be a positive number of seconds, got 0.0"),
         (["--top_k=-1"], "--top_k must be an integer >= 0, got -1"),
     ]
-    code = ("import json, sys, contextlib, io\n"
-            "from absl import app, flags\n"
-            "from experiments import sweep\n"
-            "sweep._define_flags()\n"
-            "out = []\n"
-            "for args in json.loads(sys.argv[1]):\n"
-            "    flags.FLAGS.unparse_flags()\n"
-            "    err = io.StringIO()\n"
-            "    with contextlib.redirect_stderr(err):\n"
-            "        try:\n"
-            "            app.run(sweep.main, argv=['sweep.py', *args])\n"
-            "        except SystemExit as e:\n"
-            "            out.append([e.code, err.getvalue()])\n"
-            "print(json.dumps(out))\n")
     argv = [[*a, f"--workdir={tmp_path / str(i)}", "--progress=false"] for i, (a, _) in enumerate(cases)]
-    res = subprocess.run([sys.executable, "-c", code, json.dumps(argv)], cwd=ROOT, env=env, capture_output=True,
-                         text=True, timeout=300)
-    assert res.returncode == 0, res.stderr[-3000:]
-    for (args, message), (rc, err) in zip(cases, json.loads(res.stdout.strip().splitlines()[-1])):
+    results = drive("experiments.sweep", argv, env, timeout=300)  # one interpreter (tests/cli_driver.py)
+    for (args, message), (rc, _, err) in zip(cases, results):
         lines = [ln for ln in err.strip().splitlines() if ln.strip() and "warp" not in ln]
         assert rc == 2 and lines[-1] == f"sweep.py: error: {message}", (args, rc, err[-2000:])
     assert os.listdir(tmp_path) == []

@@ -8,14 +8,13 @@ variant) and that a group writes its JSON and table, without paying for the real
 import dataclasses
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from benchmarks import results_analytic as ra
 from flowps_jax.train import Hyper
+from tests.cli_driver import drive
 
 
 @pytest.mark.parametrize("name", list(ra.EXPERIMENTS))
@@ -67,7 +66,7 @@ def test_tiny_group_writes_rows_curves_and_table(tmp_path, monkeypatch):
     assert len(table) == 4
 
 
-@pytest.mark.parametrize("args, message", [
+BAD_FLAGS = [
     (["--experiments=nope"], "unknown group"),
     (["--experiments=tuning,nope"], "unknown group"),
     (["--experiments=gmm", "--variants=nope"], "unknown variant"),
@@ -77,11 +76,22 @@ def test_tiny_group_writes_rows_curves_and_table(tmp_path, monkeypatch):
     (["--experiments=gmm", "--eval_every=0"], "eval_every >= 1"),
     (["--experiments=gmm", "--eval_samples=-1"], "eval_samples >= 1"),
     (["--experiments=gmm", "--pretrain_steps=-1"], "pretrain_steps >= 0"),
-])
-def test_bad_flags_are_one_line_errors(args, message, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.results_analytic", *args,
-                           f"--out_dir={tmp_path}"], capture_output=True, text=True,
-                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    assert proc.returncode == 2
-    assert message in proc.stderr.strip().splitlines()[-1]
-    assert list(tmp_path.iterdir()) == []
+]
+
+
+@pytest.fixture(scope="module")
+def bad_flag_runs(tmp_path_factory):
+    """Every command line of BAD_FLAGS, each with an empty --out_dir of its own, in one interpreter."""
+    dirs = [tmp_path_factory.mktemp("bad_flags") for _ in BAD_FLAGS]
+    results = drive("benchmarks.results_analytic", [[*args, f"--out_dir={d}"] for (args, _), d in zip(BAD_FLAGS, dirs)],
+                    env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    return list(zip(results, dirs))
+
+
+@pytest.mark.parametrize("case", range(len(BAD_FLAGS)), ids=[" ".join(a) for a, _ in BAD_FLAGS])
+def test_bad_flags_are_one_line_errors(case, bad_flag_runs):
+    args, message = BAD_FLAGS[case]
+    (code, _, err), out_dir = bad_flag_runs[case]
+    assert code == 2, (args, code, err[-2000:])
+    assert message in err.strip().splitlines()[-1]
+    assert list(out_dir.iterdir()) == []

@@ -191,8 +191,8 @@ def test_flow_lr_decay_follows_its_closed_form(gmm_run):
     expected = 1e-2 * factor ** np.clip((t - start) / length, 0.0, 1.0)
     np.testing.assert_allclose(np.asarray(m["flow_lr"]), expected, rtol=1e-6)
     flat = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, flow_lr_decay=(start, length, 1.0)))
-    s_flat, _ = jax.jit(flat.run_chunk, static_argnums=1)(state, 3)
-    s_ref, m_ref = run(state, 3)
+    s_flat, _ = jax.jit(flat.run_chunk, static_argnums=1)(state, _CHUNK)
+    s_ref, m_ref = run(state, _CHUNK)  # the shared compiled chunk
     np.testing.assert_allclose(np.asarray(m_ref["flow_lr"]), 1e-2, rtol=1e-7)
     for a, b in zip(jax.tree.leaves(s_flat.flow_params), jax.tree.leaves(s_ref.flow_params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -240,15 +240,16 @@ def test_short_gmm_run_beats_the_uniform_policy(gmm_run):
 def test_unscale_weighs_the_surrogate_by_the_reward_scale(gmm_run):
     """unscale: the I-projection uses s·f with s = max(σ, 1) instead of f (§6.1).
 
-    From one state and key both settings see the same batch, fit, buffer and loss samples,
-    so i_projection = −α·entropy − s·mean f differs exactly by the factor s."""
-    target, _, _, init = gmm_run
+    From one state (and so one key) both settings' first epochs see the same batch, fit,
+    buffer and loss samples, so i_projection = −α·entropy − s·mean f differs exactly by the
+    factor s. unscale=False is _CFG's own setting: its run is the shared compiled chunk."""
+    target, _, run, init = gmm_run
+    assert not _CFG.unscale
     state = init(jax.random.key(5), default_hyper(**_HYPER))
-    out = {}
-    for unscale in (False, True):
-        trainer = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, unscale=unscale))
-        out[unscale] = jax.jit(trainer.epoch)(state, jax.random.key(6))
-    (kept, m_kept), (undone, m_undone) = out[False], out[True]
+    trainer = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, unscale=True))
+    first = lambda out: (out[0], jax.tree.map(lambda v: v[0], out[1]))  # noqa: E731  the chunk's epoch 0
+    (kept, m_kept) = first(run(state, _CHUNK))
+    (undone, m_undone) = first(jax.jit(trainer.run_chunk, static_argnums=1)(state, _CHUNK))
     for k in ("sigma", "entropy", "surrogate_mse", "m_projection", "alpha"):
         assert float(m_kept[k]) == float(m_undone[k]), k
     sigma, alpha = float(m_kept["sigma"]), float(m_kept["alpha"])
@@ -274,10 +275,14 @@ def test_fresh_inner_samples_draws_and_evaluates_a_batch_per_inner_step(gmm_run)
     config = dataclasses.replace(_CFG, batch_size=n, loss_batch_size=n, inner_iters=inner, buffer_size=256,
                                  buffer_metric="raw")
     hyper = default_hyper(**_HYPER, p_c=float(pc_from_radius(1e-3)))
+    programs = {}  # one trainer and one compiled init and epoch per setting, not per case
     for fresh, active, expected in ((False, np.inf, n), (True, np.inf, inner * n), (True, 2.0, 2 * n)):
-        trainer = make_trainer(_small_flow(target), target, dataclasses.replace(config, fresh_inner_samples=fresh))
-        state = jax.jit(trainer.init)(jax.random.key(2), hyper._replace(inner_iters=active))
-        state, metrics = jax.jit(trainer.epoch)(state, jax.random.key(3))
+        if fresh not in programs:
+            trainer = make_trainer(_small_flow(target), target, dataclasses.replace(config, fresh_inner_samples=fresh))
+            programs[fresh] = jax.jit(trainer.init), jax.jit(trainer.epoch)
+        init, epoch = programs[fresh]
+        state = init(jax.random.key(2), hyper._replace(inner_iters=active))
+        state, metrics = epoch(state, jax.random.key(3))
         assert int(state.num_evaluations) == expected, (fresh, active)
         assert int(metrics["buffer_fill"]) == expected, (fresh, active)
         assert len(np.unique(np.asarray(state.buffer.x)[np.asarray(state.buffer.valid)], axis=0)) == expected
