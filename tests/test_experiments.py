@@ -3,7 +3,9 @@
 The command-line tests run the scripts as subprocesses with tiny sizes. They share one
 persistent JAX compilation cache (a temporary directory), so only the first run pays
 for compiling the trainer; the cached executables are the very programs a fresh
-compile produces, so the determinism check is not weakened by it.
+compile produces, so the determinism check is not weakened by it. train.py's command lines
+after the two runs (the resume of the killed run, then the bad inputs) share one interpreter
+(tests/cli_driver.py), each run exactly as its command line would.
 """
 
 import json
@@ -93,8 +95,10 @@ def test_outputs_of_a_run(baseline):
         assert (baseline / name).stat().st_size > 10_000
 
 
-def test_killed_and_resumed_run_equals_uninterrupted(baseline, tmp_path, env):
-    workdir = tmp_path / "killed"
+@pytest.fixture(scope="module")
+def killed(tmp_path_factory, env):
+    """A run of RUN_FLAGS killed (SIGKILL) right after its first checkpoint."""
+    workdir = tmp_path_factory.mktemp("killed") / "run"
     cmd = [sys.executable, "-m", "experiments.train", *RUN_FLAGS, f"--workdir={workdir}"]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     first = workdir / "checkpoints" / "10"
@@ -107,24 +111,7 @@ def test_killed_and_resumed_run_equals_uninterrupted(baseline, tmp_path, env):
     step = ckpt.latest_step(workdir)
     assert step is not None and step < 50, f"the kill came too late (step {step})"
     assert not (workdir / "metrics.json").exists()
-
-    res = _cli("train", RUN_FLAGS + [f"--workdir={workdir}"], env, timeout=600)
-    assert res.returncode == 0, res.stderr[-3000:]
-    assert "resuming" in res.stdout
-
-    a, b = _final_state(baseline), _final_state(workdir)
-    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
-    assert len(leaves_a) == len(leaves_b)
-    for x, y in zip(leaves_a, leaves_b):
-        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-            x, y = jax.random.key_data(x), jax.random.key_data(y)
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    fa = json.loads((baseline / "metrics.json").read_text())
-    fb = json.loads((workdir / "metrics.json").read_text())
-    fa.pop("wall_s"), fb.pop("wall_s")
-    assert fa == fb
-    assert _without_wall(train_mod.read_jsonl(str(baseline / "metrics.jsonl"))) == _without_wall(
-        train_mod.read_jsonl(str(workdir / "metrics.jsonl")))
+    return workdir
 
 
 def _snapshot(path):
@@ -132,7 +119,12 @@ def _snapshot(path):
             (os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)}
 
 
-def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, tmp_path, env):
+@pytest.fixture(scope="module")
+def train_lines(baseline, killed, tmp_path_factory, env):
+    """train.py's command lines after the runs, all in one interpreter (tests/cli_driver.py), each
+    exactly as its command line: first the resume of the killed run, then the bad inputs (on
+    copies of the baseline: another configuration, a corrupt checkpoint, a complete run)."""
+    tmp_path = tmp_path_factory.mktemp("bad_input")
     other = tmp_path / "other"
     shutil.copytree(baseline, other)
     corrupt = tmp_path / "corrupt"
@@ -156,17 +148,45 @@ def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, tmp_path, en
         (RUN_FLAGS + ["--epochs=70", f"--workdir={corrupt}"], 1, "state of checkpoint"),
         (RUN_FLAGS + [f"--workdir={done}"], 0, None),  # a complete run: no error, nothing rewritten
     ]
-    results = drive("experiments.train", [c[0] for c in cases], env)  # one interpreter for all (tests/cli_driver.py)
-    for (args, code, message), (got, out, err) in zip(cases, results):
+    results = drive("experiments.train", [RUN_FLAGS + [f"--workdir={killed}"]] + [c[0] for c in cases], env)
+    return dict(resume=results[0], cases=cases, results=results[1:], tmp_path=tmp_path, other=other,
+                corrupt=corrupt, done=done, before=before, before_done=before_done)
+
+
+def test_killed_and_resumed_run_equals_uninterrupted(baseline, killed, train_lines):
+    workdir = killed
+    code, out, err = train_lines["resume"]
+    assert code == 0, err[-3000:]
+    assert "resuming" in out
+
+    a, b = _final_state(baseline), _final_state(workdir)
+    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert len(leaves_a) == len(leaves_b)
+    for x, y in zip(leaves_a, leaves_b):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    fa = json.loads((baseline / "metrics.json").read_text())
+    fb = json.loads((workdir / "metrics.json").read_text())
+    fa.pop("wall_s"), fb.pop("wall_s")
+    assert fa == fb
+    assert _without_wall(train_mod.read_jsonl(str(baseline / "metrics.jsonl"))) == _without_wall(
+        train_mod.read_jsonl(str(workdir / "metrics.jsonl")))
+
+
+def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, train_lines, tmp_path, env):
+    t = train_lines
+    results = t["results"]
+    for (args, code, message), (got, out, err) in zip(t["cases"], results):
         assert got == code, (args, got, err[-2000:])
         if message is not None:
             last = _last_line(err)
             assert last.startswith("train.py: error: ") and message in last, (args, last)
     assert "is complete at epoch 50" in results[-1][1]
     for name in ("a", "b", "c", "d"):
-        assert not (tmp_path / name).exists()
-    assert _snapshot(other) == before and _snapshot(done) == before_done
-    assert ckpt.latest_step(corrupt) == 50 and not (corrupt / "checkpoints" / "70").exists()
+        assert not (t["tmp_path"] / name).exists()
+    assert _snapshot(t["other"]) == t["before"] and _snapshot(t["done"]) == t["before_done"]
+    assert ckpt.latest_step(t["corrupt"]) == 50 and not (t["corrupt"] / "checkpoints" / "70").exists()
 
     # the real command line of sample.py, on a directory without a checkpoint
     empty = tmp_path / "empty"
