@@ -28,7 +28,7 @@ def results():
     return out
 
 
-@pytest.mark.parametrize("case", range(len(CASES)), ids=[f"{m}{a}" for m, a, _ in CASES])
+@pytest.mark.parametrize("case", range(len(CASES)), ids=[f"{m.split('.')[-1]} {' '.join(a)}" for m, a, _ in CASES])
 def test_bad_flags_are_one_line_errors(case, results):
     _, _, message = CASES[case]
     code, _, err = results[case]
