@@ -148,7 +148,8 @@ def train_lines(baseline, killed, tmp_path_factory, env):
         (RUN_FLAGS + ["--epochs=70", f"--workdir={corrupt}"], 1, "state of checkpoint"),
         (RUN_FLAGS + [f"--workdir={done}"], 0, None),  # a complete run: no error, nothing rewritten
     ]
-    results = drive("experiments.train", [RUN_FLAGS + [f"--workdir={killed}"]] + [c[0] for c in cases], env)
+    results = drive("experiments.train", [RUN_FLAGS + [f"--workdir={killed}"]] + [c[0] for c in cases], env,
+                    timeout=900)
     return dict(resume=results[0], cases=cases, results=results[1:], tmp_path=tmp_path, other=other,
                 corrupt=corrupt, done=done, before=before, before_done=before_done)
 
