@@ -20,10 +20,19 @@ x, so pathwise maximum-likelihood gradients miss those jumps and drift (measured
 ML fit of ``linear_spline`` diverges after ~100 steps); in the sampling direction the
 first layer's bins are fixed in base space and the fit converges.
 
+Conditional flows p(x | c) are fitted to the uniform for every context at once: each
+step draws contexts c_i from ``context_sampler`` (the training context distribution)
+beside the uniform x_i, and the objective is the same expectation taken over (c, x),
+
+    "forward_kl":  L(theta) = -E_{c ~ rho} E_{x ~ U(B)} [ log p(x | c; theta) ],
+
+minimised by p(. | c) = U(B) for every c in rho's support ("reverse_kl" likewise samples
+x ~ p(. | c)).
+
 Adam (optax); the whole fit is one jitted ``lax.scan`` over steps.
 ``kl_from_uniform`` estimates the remaining KL(U || p) in nats by Monte Carlo,
 KL = -log vol(B) - E_U[log p]; it is >= 0 up to sampling error, and 0 only for
-p = U(B).
+p = U(B) (for a conditional flow: at the one context it is given).
 """
 
 from __future__ import annotations
@@ -78,7 +87,7 @@ def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
                      high: jax.Array, *, steps: int = 2000,
                      batch_size: int = 1024,
                      learning_rate: float | jax.Array = 1e-3,
-                     objective: str = "forward_kl"):
+                     objective: str = "forward_kl", context_sampler=None):
   """Fits ``flow`` to U([low, high]) (maximum likelihood by default).
 
   Args:
@@ -91,6 +100,8 @@ def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
     learning_rate: Adam step size; may be traced (vmap over learning rates).
     objective: "forward_kl" (maximum likelihood) or "reverse_kl" (entropy; spline
       flows only, see the module docstring).
+    context_sampler: conditional flows only (and required there): (key, n) -> (n, C)
+      contexts, the distribution the fit is taken over (static: a function).
 
   Returns:
     (params, losses): fitted parameters and the per-step loss (steps,), for
@@ -100,7 +111,8 @@ def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
   Raises:
     ValueError for an unknown objective, "reverse_kl" with the affine flow (its
     support is all of R^D) or with a flow whose cube is not the box, or steps /
-    batch_size < 1.
+    batch_size < 1, or a context_sampler missing for a conditional flow or given
+    for an unconditional one.
   """
   if objective not in OBJECTIVES:
     raise ValueError(
@@ -115,18 +127,32 @@ def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
     raise ValueError(
         f"steps and batch_size must be >= 1, got steps={steps}, "
         f"batch_size={batch_size}")
+  if (context_sampler is None) != (flow.context_dim == 0):
+    raise ValueError(
+        "context_sampler is needed for a conditional flow and only there; got "
+        f"flow.context_dim={flow.context_dim}, context_sampler={context_sampler!r}")
   return _pretrain(flow, params, key, low, high, learning_rate,
-                   steps=steps, batch_size=batch_size, objective=objective)
+                   steps=steps, batch_size=batch_size, objective=objective,
+                   context_sampler=context_sampler)
 
 
 @functools.partial(jax.jit,
-                   static_argnames=("flow", "steps", "batch_size", "objective"))
+                   static_argnames=("flow", "steps", "batch_size", "objective",
+                                    "context_sampler"))
 def _pretrain(flow, params, key, low, high, learning_rate, *, steps, batch_size,
-              objective):
+              objective, context_sampler=None):
   low, high, _ = _box(low, high)
   optimizer = optax.adam(learning_rate)
 
   def loss_fn(p, step_key):
+    if context_sampler is not None:
+      k_c, k_x = jax.random.split(step_key)
+      c = context_sampler(k_c, batch_size)
+      if objective == "reverse_kl":
+        _, log_p = flow.sample_and_log_prob(p, k_x, batch_size, context=c)
+        return jnp.mean(log_p)
+      x = _uniform(k_x, low, high, batch_size)
+      return -jnp.mean(flow.log_prob(p, x, context=c))
     if objective == "reverse_kl":
       _, log_p = flow.sample_and_log_prob(p, step_key, batch_size)
       return jnp.mean(log_p)
@@ -147,8 +173,13 @@ def _pretrain(flow, params, key, low, high, learning_rate, *, steps, batch_size,
 
 @functools.partial(jax.jit, static_argnames=("flow", "num_samples"))
 def kl_from_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
-                    high: jax.Array, num_samples: int = 100_000) -> jax.Array:
-  """Monte Carlo KL(U(B) || p) = -log vol(B) - E_U[log p(x)], in nats (scalar)."""
+                    high: jax.Array, num_samples: int = 100_000,
+                    context: jax.Array | None = None) -> jax.Array:
+  """Monte Carlo KL(U(B) || p) = -log vol(B) - E_U[log p(x)], in nats (scalar).
+
+  context: (C,), the one context of a conditional flow at which p(. | c) is compared.
+  """
   low, high, log_vol = _box(low, high)
   x = _uniform(key, low, high, num_samples)
-  return -log_vol - jnp.mean(flow.log_prob(params, x))
+  kw = {} if context is None else {"context": context}
+  return -log_vol - jnp.mean(flow.log_prob(params, x, **kw))

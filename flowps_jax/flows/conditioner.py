@@ -6,6 +6,11 @@ to zero) to the parameters of the element-wise transform, shape (..., D, P):
     h_0 = x / b,   h_i = silu(h_{i-1} W_i + c_i)  (i = 1..depth, width ``hidden``),
     out = h_depth W_out + c_out,  reshaped to (..., D, P).
 
+A conditional flow p(x | c) (``context_dim`` C > 0) appends the context vector to the
+input, h_0 = [x / b, c] (shape (..., D + C)): the context enters every coupling layer
+of the flow, so every layer's transform is a function of (x_masked, c). The context
+should be O(1) features (a target's embedding, e.g. (cos c, sin c) of an angle).
+
 The input is divided by the spline bound b, so that it is O(1) on [-b, b]^D. Hidden
 weights are LeCun-normal; the output layer is zero, so every coupling layer starts
 at the identity (zero parameters give the identity for all transforms here).
@@ -25,7 +30,8 @@ class Conditioner(NamedTuple):
     """Pure functions of a conditioner network.
 
     init(key) -> params          plain dict pytree
-    apply(params, x) -> (..., D, P) from x of shape (..., D)
+    apply(params, x, context=None) -> (..., D, P) from x of shape (..., D) and, for a
+      conditional conditioner, a context (C,) or (..., C) broadcast against x
     """
 
     init: Callable[[jax.Array], Any]
@@ -33,13 +39,14 @@ class Conditioner(NamedTuple):
 
 
 def make_conditioner(dim: int, num_params: int, *, hidden: int, depth: int,
-                     input_scale: Sequence[float]) -> Conditioner:
+                     input_scale: Sequence[float], context_dim: int = 0) -> Conditioner:
     """An MLP conditioner with ``depth`` hidden layers of width ``hidden``.
 
     input_scale: (D,) numbers the input is divided by (the spline bounds).
+    context_dim: C, the context's length (0: unconditional, no context input).
     """
     inv_scale = 1.0 / np.asarray(input_scale, dtype=np.float32)
-    widths = [dim] + [hidden] * depth
+    widths = [dim + context_dim] + [hidden] * depth
 
     def init(key: jax.Array) -> Any:
         keys = jax.random.split(key, max(depth, 1))
@@ -53,8 +60,11 @@ def make_conditioner(dim: int, num_params: int, *, hidden: int, depth: int,
                "b": jnp.zeros((dim * num_params,), jnp.float32)}
         return {"hidden": layers, "out": out}
 
-    def apply(params: Any, x: jax.Array) -> jax.Array:
+    def apply(params: Any, x: jax.Array, context: jax.Array | None = None) -> jax.Array:
         h = x * inv_scale.astype(x.dtype)
+        if context is not None:
+            c = jnp.broadcast_to(jnp.asarray(context, h.dtype), x.shape[:-1] + (context_dim,))
+            h = jnp.concatenate([h, c], axis=-1)
         for layer in params["hidden"]:
             h = jax.nn.silu(h @ layer["w"] + layer["b"])
         out = h @ params["out"]["w"] + params["out"]["b"]

@@ -20,6 +20,18 @@ parameters are stacked (init vmapped over layer keys) and the layers run in a
 
 All-zero conditioner outputs make every coupling the identity: at ``init`` the flow
 is N(0, I) pushed through the permutations (affine: still N(0, I)) and B.
+
+Conditional flows (``context_dim`` C > 0): p(x | c) with the same base and layers,
+every coupling's conditioner a function of (x_masked, c) (``conditioner.py``), so
+
+    x = B(T_L(. ; c) o ... o T_1(u; c)),   log p(x | c) = log N(u) - sum_l log|det J_{T_l(.; c)}| - log|det J_B|.
+
+For each fixed c this is an ordinary coupling flow on R^D, so p(. | c) is a normalised
+density for every c. ``sample_and_log_prob``, ``log_prob``, ``bijector`` and
+``distribution`` then take ``context``: one vector (C,) for the whole batch, or one per
+sample ((n, C); for log_prob anything broadcasting against x's batch shape). With C = 0
+(the default) nothing changes: no context argument, and the parameters, the program
+and its results are those of the unconditional flow.
 """
 
 from __future__ import annotations
@@ -70,6 +82,9 @@ class Flow:
     distribution(params) -> distrax.Transformed     Transformed(N(0, I_D), bijector)
     sample_and_log_prob(params, key, n) -> (x (n, D), log_p (n,))  reparameterised
     log_prob(params, x (..., D)) -> (...,)
+
+    A conditional flow (context_dim > 0) takes ``context=`` in all four: (C,) or one
+    per sample, (n, C) (log_prob: broadcasting against x.shape[:-1] + (C,)).
     """
 
     kind: str
@@ -81,6 +96,7 @@ class Flow:
     depth: int
     box: tuple[tuple[float, ...], tuple[float, ...]] | None
     seed: int
+    context_dim: int
     init: Callable[[jax.Array], Params] = dataclasses.field(repr=False)
     bijector: Callable[[Params], distrax.Bijector] = dataclasses.field(repr=False)
     distribution: Callable[[Params], distrax.Distribution] = dataclasses.field(
@@ -130,7 +146,7 @@ def _check_box(box: Any, dim: int):
 def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
               num_bins: int = 8, bound: Any = 10.0, depth: int = 2,
               box: Any = None, seed: int = 0,
-              scan_unroll: int | bool = 1) -> Flow:
+              scan_unroll: int | bool = 1, context_dim: int = 0) -> Flow:
     """Builds a coupling flow on R^dim.
 
     Args:
@@ -148,6 +164,8 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
       seed: static seed of the masks' random splits and the affine permutations.
       scan_unroll: ``unroll`` of the layers' ``lax.scan`` (1: one traced layer,
         compile time flat in num_layers; True: fully unrolled, like a Python loop).
+      context_dim: C >= 0; C > 0 builds the conditional flow p(x | c) whose
+        conditioners take the context vector c (C,) beside the masked input.
 
     Raises:
       ValueError naming the bad argument.
@@ -160,6 +178,7 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
     num_bins = _check_int("num_bins", num_bins, 2)
     depth = _check_int("depth", depth, 0)
     seed = _check_int("seed", seed, 0)
+    context_dim = _check_int("context_dim", context_dim, 0)
     if not isinstance(scan_unroll, bool):
         scan_unroll = _check_int("scan_unroll", scan_unroll, 1)
     bound_np = _check_bound(bound, dim)
@@ -169,7 +188,7 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
     check_masks(masks)
     num_params, transform = _transform_factory(kind, num_bins)
     conditioner = make_conditioner(dim, num_params, hidden=hidden, depth=depth,
-                                   input_scale=bound_np)
+                                   input_scale=bound_np, context_dim=context_dim)
     constants = {"mask": masks}
     if kind == "affine":
         rng = np.random.default_rng((seed, 1))
@@ -191,11 +210,15 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
                 lambda a: jnp.broadcast_to(a, (num_layers,) + a.shape), lu)
         return params
 
-    def make_layer(inputs: dict) -> distrax.Bijector:
+    def make_layer(inputs: dict, context: jax.Array | None = None) -> distrax.Bijector:
         b = jnp.asarray(bound_f32)
+        if context is None:
+            apply = functools.partial(conditioner.apply, inputs["coupling"])
+        else:
+            apply = functools.partial(conditioner.apply, inputs["coupling"],
+                                      context=context)
         coupling = distrax.MaskedCoupling(
-            mask=inputs["mask"],
-            conditioner=functools.partial(conditioner.apply, inputs["coupling"]),
+            mask=inputs["mask"], conditioner=apply,
             bijector=lambda p: transform(p, b))
         if kind != "affine":
             return coupling
@@ -203,10 +226,37 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
             coupling, LULinear(inputs["linear"]),
             Permute(inputs["perm"], inputs["inv_perm"])])
 
-    def bijector(params: Params) -> distrax.Bijector:
+    def check_context(context, batch_shape=None):
+        """The context as a float32 array (None for an unconditional flow); ValueError if
+        it is missing, superfluous or of the wrong shape."""
+        if context_dim == 0:
+            if context is not None:
+                raise ValueError("this flow is unconditional (context_dim=0); got a "
+                                 f"context of shape {jnp.shape(context)}")
+            return None
+        if context is None:
+            raise ValueError(f"this flow is conditional (context_dim={context_dim}); "
+                             "pass context= of shape (C,) or (n, C)")
+        context = jnp.asarray(context, jnp.float32)
+        ok = context.ndim >= 1 and context.shape[-1] == context_dim
+        if ok and batch_shape is not None:
+            try:
+                ok = np.broadcast_shapes(context.shape[:-1], batch_shape) == tuple(batch_shape)
+            except ValueError:
+                ok = False
+        if not ok:
+            want = "(C,)" if batch_shape is None else f"(C,) or {tuple(batch_shape) + (context_dim,)}"
+            raise ValueError(f"context must have shape {want} with C={context_dim}, got "
+                             f"{context.shape}")
+        return context
+
+    def bijector(params: Params, context: jax.Array | None = None) -> distrax.Bijector:
         stacked = dict(params)
         stacked.update({k: jnp.asarray(v) for k, v in constants.items()})
-        chain = ScanChain(make_layer, stacked, unroll=scan_unroll)
+        context = check_context(context, None if context is None or jnp.ndim(context) < 2
+                                else jnp.shape(context)[:-1])
+        layer = make_layer if context is None else functools.partial(make_layer, context=context)
+        chain = ScanChain(layer, stacked, unroll=scan_unroll)
         if box_np is None:
             return chain
         box_map = distrax.Block(
@@ -217,18 +267,28 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
     def base_log_prob(u: jax.Array) -> jax.Array:
         return log_norm - 0.5 * jnp.sum(u**2, axis=-1)
 
-    def distribution(params: Params) -> distrax.Transformed:
+    def distribution(params: Params, context: jax.Array | None = None) -> distrax.Transformed:
         base = distrax.MultivariateNormalDiag(
             jnp.zeros((dim,), jnp.float32), jnp.ones((dim,), jnp.float32))
-        return distrax.Transformed(base, bijector(params))
+        return distrax.Transformed(base, bijector(params, context))
 
-    def sample_and_log_prob(params: Params, key: jax.Array, n: int):
+    def sample_and_log_prob(params: Params, key: jax.Array, n: int,
+                            context: jax.Array | None = None):
         u = jax.random.normal(key, (n, dim), jnp.float32)
-        x, logdet = bijector(params).forward_and_log_det(u)
+        if context is None and context_dim == 0:
+            x, logdet = bijector(params).forward_and_log_det(u)
+        else:
+            check_context(context, (n,))
+            x, logdet = bijector(params, context).forward_and_log_det(u)
         return x, base_log_prob(u) - logdet
 
-    def log_prob(params: Params, x: jax.Array) -> jax.Array:
-        u, logdet = bijector(params).inverse_and_log_det(x)
+    def log_prob(params: Params, x: jax.Array,
+                 context: jax.Array | None = None) -> jax.Array:
+        if context is None and context_dim == 0:
+            u, logdet = bijector(params).inverse_and_log_det(x)
+        else:
+            check_context(context, jnp.shape(x)[:-1])
+            u, logdet = bijector(params, context).inverse_and_log_det(x)
         return base_log_prob(u) + logdet
 
     return Flow(
@@ -236,5 +296,5 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
         num_bins=num_bins, bound=tuple(float(v) for v in bound_np), depth=depth,
         box=None if box_np is None else (tuple(map(float, box_np[0])),
                                          tuple(map(float, box_np[1]))),
-        seed=seed, init=init, bijector=bijector, distribution=distribution,
+        seed=seed, context_dim=context_dim, init=init, bijector=bijector, distribution=distribution,
         sample_and_log_prob=sample_and_log_prob, log_prob=log_prob)
