@@ -1,7 +1,8 @@
 """Target registry: ``make_target(name, **kwargs) -> Target`` (docs/ARCHITECTURE.md).
 
-Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py) and grasp3, grasp7 (envs/grasp.py,
-imported only when asked for, so the analytic targets never load MuJoCo).  A user's own
+Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py), the contextual gmm_rot
+(envs/contextual.py: a ``ContextualTarget``, rewards r(x, c)) and grasp3, grasp7
+(envs/grasp.py, imported only when asked for, so the analytic targets never load MuJoCo).  A user's own
 reward becomes a target with ``target_from_reward(fn, low, high, host=...)``
 (envs/custom.py), or ``make_target(fn, low=..., high=...)``.
 """
@@ -10,24 +11,29 @@ from __future__ import annotations
 
 import inspect
 
+from envs.contextual import ContextualTarget, is_contextual, make_gmm_rot
 from envs.custom import target_from_reward
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
-__all__ = ["Target", "TARGET_NAMES", "GRASP_TARGET_NAMES", "make_target", "target_from_reward"]
+__all__ = ["Target", "ContextualTarget", "TARGET_NAMES", "GRASP_TARGET_NAMES", "CONTEXTUAL_TARGET_NAMES",
+           "is_contextual", "make_target", "target_from_reward"]
 
 # The simulated grasps (envs/grasp.py): a rollout and a 7-DOF grasp map in Target.info.
 GRASP_TARGET_NAMES = ("grasp3", "grasp7")
-TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar") + GRASP_TARGET_NAMES
+# Targets with a context: make_target returns a ContextualTarget (rewards r(x, c)).
+CONTEXTUAL_TARGET_NAMES = ("gmm_rot",)
+TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar") + CONTEXTUAL_TARGET_NAMES + GRASP_TARGET_NAMES
 
 _ANALYTIC = {
     "gmm": make_gmm,
     "sparse_gmm": make_sparse_gmm,
     "gmm40": make_gmm40,
     "planar": make_planar,
+    "gmm_rot": make_gmm_rot,
 }
 
 
-def make_target(name, **kwargs) -> Target:
+def make_target(name, **kwargs) -> Target | ContextualTarget:
     """Build the target ``name`` with factory keyword arguments ``kwargs``.
 
     ``name`` may also be a reward function: ``make_target(fn, low=..., high=..., **kw)`` is

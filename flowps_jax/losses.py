@@ -14,6 +14,12 @@ the self-normalised importance weights
 held constant (gradient stopped). With α = 1 and f = r the first term is
 KL(p ‖ q̃ / Z) − log Z; its minimiser for general α is p ∝ q̃^(1/α).
 
+With a context (a conditional policy p(x | c), METHOD.md §9) the same loss is taken
+over pairs: x_n = T_θ(u_n; c_n) for fresh contexts c_n ~ ρ, f(x_n) the surrogate at
+(x_n, c_n), and every buffer entry b_j carries its own context c_j, so its weight is
+exp(r(b_j, c_j) − log p(b_j | c_j)) normalised over the valid entries: the behaviour
+density of b_j given its own context.
+
 Following optax, the ``*_terms`` functions return per-example values and the caller
 reduces; ``policy_loss`` composes them for one flow and is what training
 differentiates.
@@ -97,6 +103,8 @@ def policy_loss(
     buffer_r: ArrayLike,
     buffer_valid: ArrayLike,
     weight_temperature: ArrayLike = 1.0,
+    context: ArrayLike | None = None,
+    buffer_context: ArrayLike | None = None,
 ) -> tuple[jnp.ndarray, LossParts]:
     """L(θ) of METHOD.md §3 step 5 for one flow; differentiate w.r.t. ``flow_params``.
 
@@ -113,14 +121,22 @@ def policy_loss(
       weight_temperature: τ in w = softmax(r(b)/τ − log p(b)); 1 (default) is
         METHOD.md's w ∝ q̃/p; τ = α aims the M-projection at the tempered target
         q̃^(1/α) that the I-projection aims at (an option, not the thesis).
+      context (num_samples, C), buffer_context (M, C): a conditional flow's contexts
+        (its features) of the loss batch and of the buffer entries; both or neither.
+        ``reward_fn`` is then the surrogate at the loss batch's contexts, x -> f(x, c).
 
     Returns:
       (loss, LossParts).
     """
-    x, log_p = flow.sample_and_log_prob(flow_params, key, num_samples)
+    if (context is None) != (buffer_context is None):
+        raise ValueError("give both context and buffer_context, or neither")
+    kw, buffer_kw = {}, {}
+    if context is not None:
+        kw, buffer_kw = dict(context=context), dict(context=buffer_context)
+    x, log_p = flow.sample_and_log_prob(flow_params, key, num_samples, **kw)
     f = reward_fn(x)
     i_terms = i_projection_terms(log_p, f, alpha)
-    log_p_b = flow.log_prob(flow_params, jnp.asarray(buffer_x, jnp.float32))
+    log_p_b = flow.log_prob(flow_params, jnp.asarray(buffer_x, jnp.float32), **buffer_kw)
     tau = jnp.asarray(weight_temperature, jnp.float32)
     w = importance_weights(jnp.asarray(buffer_r, jnp.float32) / tau, log_p_b, buffer_valid)
     m_terms = m_projection_terms(log_p_b, w, buffer_valid)

@@ -27,6 +27,16 @@ trains a whole grid of seeds × hyperparameters as one program. ``Hyper.inner_it
 makes even the number of surrogate steps a traced value: steps k >= inner_iters of
 the static maximum ``TrainConfig.inner_iters`` are no-ops, so I = 3/6/12/24 is one
 program too.
+
+Contexts (METHOD.md §9). For a ``ContextualTarget`` (rewards r(x, c), a context
+distribution ρ) and a conditional flow p(x | c) (``make_flow(..., context_dim=E)``,
+E = ``target.feature_dim``) the same epoch runs over pairs: step 1 draws
+N / k contexts c_i ~ ρ, k = ``TrainConfig.actions_per_context`` actions x ~ p(· | c_i)
+for each and evaluates r(x, c); the surrogate is f(x, e(c)) (e = ``target.features``),
+the buffer holds pairs (x, e(c)) with their rewards, distances measured in the joint
+box of x and e, and the loss draws fresh contexts for its batch and weights every
+buffer pair with its own context's density p(b_j | c_j). ``evaluate`` averages the
+target's yardsticks over its held-out contexts. Nothing changes for a plain target.
 """
 
 from __future__ import annotations
@@ -226,6 +236,8 @@ class TrainConfig:
       flow_lr · factor^clip((t − start) / length, 0, 1), an exponential decay to
       flow_lr · factor between epochs start and start + length (project option; a
       smaller final step lowers the stochastic spread of θ around the fit).
+    actions_per_context: contextual targets only: k actions drawn per context in step 1
+      (N / k contexts per epoch; batch_size must be a multiple of k).
     """
 
     batch_size: int = 2000
@@ -249,6 +261,7 @@ class TrainConfig:
     exact_reward_gradient: bool = False
     tempered_weights: bool = False
     flow_lr_decay: Optional[tuple] = None
+    actions_per_context: int = 1
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -256,8 +269,11 @@ class TrainConfig:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
                 raise ValueError(f"TrainConfig.{name} must be an int >= {minimum}, got {v!r}")
 
-        for name in ("batch_size", "inner_iters", "buffer_size", "pretrain_batch_size"):
+        for name in ("batch_size", "inner_iters", "buffer_size", "pretrain_batch_size", "actions_per_context"):
             pos_int(name)
+        if self.batch_size % self.actions_per_context:
+            raise ValueError(f"TrainConfig.batch_size={self.batch_size} must be a multiple of "
+                             f"actions_per_context={self.actions_per_context}")
         pos_int("pretrain_steps", 0)
         if self.loss_batch_size is not None:
             pos_int("loss_batch_size")
@@ -354,16 +370,28 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
       flow: a Flow (``flowps_jax.flows.make_flow``); its samples live in the target's
         coordinates (give the flow ``box=(target.low, target.high)`` for splines).
       target: an ``envs`` Target; training calls only ``target.reward``
-        (``evaluate`` also calls ``target.evaluate``).
+        (``evaluate`` also calls ``target.evaluate``). Or a contextual target (an
+        ``envs.ContextualTarget``: ``sample_context``, ``features``, ``reward(x, c)``,
+        ``evaluate`` at one context and ``eval_contexts``; module docstring), with a
+        conditional flow of context_dim = target.feature_dim.
       config: static settings.
 
     Raises:
-      ValueError: flow and target dimensions differ, or config is not a TrainConfig.
+      ValueError: flow and target dimensions differ (or the flow's context_dim and the
+        target's features), or config is not a TrainConfig.
     """
     if not isinstance(config, TrainConfig):
         raise ValueError(f"config must be a TrainConfig, got {type(config).__name__}")
     if flow.dim != target.dim:
         raise ValueError(f"flow.dim={flow.dim} differs from target.dim={target.dim}")
+    contextual = hasattr(target, "sample_context")
+    feature_dim = int(target.feature_dim) if contextual else 0
+    if flow.context_dim != feature_dim:
+        raise ValueError(f"flow.context_dim={flow.context_dim} differs from the target's context features "
+                         f"({feature_dim}: target {getattr(target, 'name', target)!r} is "
+                         f"{'contextual' if contextual else 'not contextual'})")
+    if config.actions_per_context != 1 and not contextual:
+        raise ValueError(f"TrainConfig.actions_per_context={config.actions_per_context} needs a contextual target")
     dim = target.dim
     low = np.asarray(target.low, np.float32)
     high = np.asarray(target.high, np.float32)
@@ -372,9 +400,17 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
     n_loss = config.loss_batch_size or n
     num_inner = config.inner_iters
 
-    box = dict(low=low, high=high) if config.buffer_metric == "box" else {}
-    buffer = make_buffer(config.buffer_size, dim, prefilter=config.buffer_prefilter, method=config.buffer_method, **box)
-    surrogate = make_surrogate(dim, hidden=config.surrogate_hidden, activation=config.surrogate_activation, low=low, high=high)
+    # Buffer and surrogate live on (x, features(c)) for a contextual target: one joint box.
+    joint_dim = dim + feature_dim
+    joint_low, joint_high = low, high
+    if contextual:
+        joint_low = np.concatenate([low, np.asarray(target.feature_low, np.float32)])
+        joint_high = np.concatenate([high, np.asarray(target.feature_high, np.float32)])
+    box = dict(low=joint_low, high=joint_high) if config.buffer_metric == "box" else {}
+    buffer = make_buffer(config.buffer_size, joint_dim, prefilter=config.buffer_prefilter,
+                         method=config.buffer_method, **box)
+    surrogate = make_surrogate(joint_dim, hidden=config.surrogate_hidden, activation=config.surrogate_activation,
+                               low=joint_low, high=joint_high)
     flow_opt = optax.scale_by_adam()
     if config.flow_grad_clip is not None:
         flow_opt = optax.chain(optax.clip_by_global_norm(config.flow_grad_clip), flow_opt)
@@ -387,13 +423,34 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         frac = jnp.clip((jnp.asarray(epoch_index, jnp.float32) - start) / length, 0.0, 1.0)
         return jnp.float32(factor) ** frac
 
-    def evaluate_batch(x):
-        """Rewards of a batch of policy samples: (x_safe, r_clean, ok, n_bad)."""
+    def evaluate_batch(x, c=None):
+        """Rewards of a batch of policy samples (at contexts c): (x_safe, r_clean, ok, n_bad)."""
         x = jax.lax.stop_gradient(x)
         x_ok = jnp.all(jnp.isfinite(x), axis=-1)
         x_safe = jnp.where(x_ok[:, None], x, centre)
-        r, finite, n_bad = sanitize_rewards(target.reward(x), config.nonfinite_floor)
+        r_raw = target.reward(x) if c is None else target.reward(x, c)
+        r, finite, n_bad = sanitize_rewards(r_raw, config.nonfinite_floor)
         return x_safe, r, finite & x_ok, n_bad
+
+    def draw(params, key, num):
+        """num policy samples: (x, c, e) with c ~ ρ (k actions each) and e = features(c);
+        c and e are None for a plain target."""
+        if not contextual:
+            x, _ = flow.sample_and_log_prob(params, key, num)
+            return x, None, None
+        k_c, k_x = jax.random.split(key)
+        c = jnp.repeat(target.sample_context(k_c, num // config.actions_per_context),
+                       config.actions_per_context, axis=0)
+        e = target.features(c)
+        x, _ = flow.sample_and_log_prob(params, k_x, num, context=e)
+        return x, c, e
+
+    def joint(x, e):
+        """The surrogate's and the buffer's input: x, or (x, features(c))."""
+        return x if e is None else jnp.concatenate([x, e], axis=-1)
+
+    def context_features(key, num):
+        return target.features(target.sample_context(key, num))
 
     def init(key: jax.Array, hyper: Hyper) -> TrainState:
         check_hyper(hyper)  # concrete scalars or a concrete grid passed unvmapped
@@ -404,7 +461,8 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             flow_params, _ = pretrain_uniform(
                 flow, flow_params, k_pre, low, high,
                 steps=config.pretrain_steps, batch_size=config.pretrain_batch_size,
-                learning_rate=config.pretrain_lr, objective=config.pretrain_objective)
+                learning_rate=config.pretrain_lr, objective=config.pretrain_objective,
+                context_sampler=context_features if contextual else None)
         sur_params = surrogate.init(k_sur)
         zero = jnp.array(0, jnp.int32)
         return TrainState(
@@ -420,8 +478,9 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         hyper = state.hyper
         active = jnp.minimum(hyper.inner_iters, float(num_inner))
         if not config.fresh_inner_samples:
-            x, _ = flow.sample_and_log_prob(state.flow_params, key, n)
-            x, r, ok, n_bad = evaluate_batch(x)
+            x, c, e = draw(state.flow_params, key, n)
+            x, r, ok, n_bad = evaluate_batch(x, c)
+            x = joint(x, e)
             r_hat, sigma, scale = scale_rewards(r)
             w = ok.astype(jnp.float32)
             mse_before = surrogate.mse(state.sur_params, x, r_hat, w)
@@ -441,8 +500,9 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             sp, so, sigma, scale, mse_b, mse_a = carry
             k, step_key = inputs
             on = k < active
-            x, _ = flow.sample_and_log_prob(state.flow_params, step_key, n)
-            x, r, ok, n_bad = evaluate_batch(x)
+            x, c, e = draw(state.flow_params, step_key, n)
+            x, r, ok, n_bad = evaluate_batch(x, c)
+            x = joint(x, e)
             r_hat, sig, sc = scale_rewards(r)
             w = ok.astype(jnp.float32)
             if config.exact_reward_gradient:
@@ -462,7 +522,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         (sp, so, sigma, scale, mse_b, mse_a), (xs, rs, oks, bads) = jax.lax.scan(
             body, init, (jnp.arange(num_inner), keys))
         n_active = jnp.sum(jnp.arange(num_inner) < active).astype(jnp.int32)
-        return dict(x=xs.reshape(-1, dim), r=rs.reshape(-1), ok=oks.reshape(-1),
+        return dict(x=xs.reshape(-1, joint_dim), r=rs.reshape(-1), ok=oks.reshape(-1),
                     n_bad=jnp.sum(bads), sigma=sigma, scale=scale, mse_before=mse_b,
                     mse_after=mse_a, sur_params=sp, sur_opt=so, evals=n_active * n)
 
@@ -477,17 +537,24 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
 
         sur_params = jax.lax.stop_gradient(fit["sur_params"])
         loss_scale = fit["scale"] if config.unscale else jnp.float32(1.0)
+        buffer_x, context_kw, e_loss = new_buffer.x, {}, None
+        if contextual:  # fresh contexts for the loss batch; each buffer pair keeps its own
+            k_ctx, k_loss = jax.random.split(k_loss)
+            c_loss = target.sample_context(k_ctx, n_loss)
+            e_loss = target.features(c_loss)
+            buffer_x = new_buffer.x[:, :dim]
+            context_kw = dict(context=e_loss, buffer_context=new_buffer.x[:, dim:])
         if config.exact_reward_gradient:
-            reward_fn = target.reward
+            reward_fn = target.reward if not contextual else (lambda x: target.reward(x, c_loss))
         else:
-            reward_fn = lambda x: loss_scale * surrogate.apply(sur_params, x)
+            reward_fn = lambda x: loss_scale * surrogate.apply(sur_params, joint(x, e_loss))
 
         def loss_fn(params):
             return policy_loss(
                 params, k_loss, flow=flow, reward_fn=reward_fn, num_samples=n_loss,
-                alpha=alpha, beta=beta, buffer_x=new_buffer.x, buffer_r=new_buffer.r,
+                alpha=alpha, beta=beta, buffer_x=buffer_x, buffer_r=new_buffer.r,
                 buffer_valid=new_buffer.valid,
-                weight_temperature=alpha if config.tempered_weights else 1.0)
+                weight_temperature=alpha if config.tempered_weights else 1.0, **context_kw)
 
         (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.flow_params)
         grad_norm = _global_norm(grads)
@@ -539,6 +606,30 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
 
         return jax.lax.scan(body, state, None, length=num_epochs)
 
+    def evaluate_at(state: TrainState, key: jax.Array, num_samples: int, c=None) -> dict:
+        """The sample-based yardsticks of ``evaluate`` (at one context c (C,) if given)."""
+        k_x, k_eval = jax.random.split(key)
+        params = state.flow_params
+        if c is None:
+            x, log_p = flow.sample_and_log_prob(params, k_x, num_samples)
+            out = dict(target.evaluate(k_eval, x, lambda y: flow.log_prob(params, y), state.hyper.alpha_end))
+            x_safe, r, ok, n_bad = evaluate_batch(x)
+            z = x_safe
+        else:
+            e = target.features(c[None])[0]
+            x, log_p = flow.sample_and_log_prob(params, k_x, num_samples, context=e)
+            out = dict(target.evaluate(k_eval, x, c, lambda y: flow.log_prob(params, y, context=e),
+                                       state.hyper.alpha_end))
+            x_safe, r, ok, n_bad = evaluate_batch(x, jnp.broadcast_to(c, (num_samples,) + c.shape))
+            z = joint(x_safe, jnp.broadcast_to(e, (num_samples,) + e.shape))
+        w = ok.astype(jnp.float32)
+        out.update(
+            entropy=-jnp.mean(log_p),
+            reward_mean=jnp.sum(w * r) / jnp.maximum(jnp.sum(w), 1.0),
+            nonfinite_count=n_bad,
+            surrogate_mse=surrogate.mse(state.sur_params, z, r / state.reward_scale, w))
+        return out
+
     def evaluate(state: TrainState, key: jax.Array, num_samples: int) -> dict:
         """Yardsticks of the current policy on ``num_samples`` fresh samples (static).
 
@@ -547,18 +638,26 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         entropy = −mean log p,
         reward_mean (non-finite rewards replaced as in training), surrogate_mse of
         f against r / reward_scale on these samples, buffer_fill, alpha, beta, epoch.
+
+        A contextual target: ``num_samples`` samples of p(· | c_j) at each of the J
+        held-out ``target.eval_contexts`` (one after another, lax.map); every entry is the
+        mean over the contexts, ``<name>_min`` the worst context's and
+        ``<name>_per_context`` the (J,) values, for coverage and precision (or the
+        target's success_rate); assignment_counts is (J, K).
         """
-        k_x, k_eval = jax.random.split(key)
-        params = state.flow_params
-        x, log_p = flow.sample_and_log_prob(params, k_x, num_samples)
-        out = dict(target.evaluate(k_eval, x, lambda y: flow.log_prob(params, y), state.hyper.alpha_end))
-        x_safe, r, ok, n_bad = evaluate_batch(x)
-        w = ok.astype(jnp.float32)
+        if not contextual:
+            out = evaluate_at(state, key, num_samples)
+        else:
+            contexts = jnp.asarray(target.eval_contexts, jnp.float32)
+            keys = jax.random.split(key, contexts.shape[0])
+            per = jax.lax.map(lambda kc: evaluate_at(state, kc[0], num_samples, kc[1]), (keys, contexts))
+            out = {k: (v if v.ndim > 1 else jnp.mean(v)) for k, v in per.items()}
+            out["nonfinite_count"] = jnp.sum(per["nonfinite_count"])
+            for name in ("coverage", "precision", "success_rate"):
+                if name in per:
+                    out[f"{name}_min"] = jnp.min(per[name])
+                    out[f"{name}_per_context"] = per[name]
         out.update(
-            entropy=-jnp.mean(log_p),
-            reward_mean=jnp.sum(w * r) / jnp.maximum(jnp.sum(w), 1.0),
-            nonfinite_count=n_bad,
-            surrogate_mse=surrogate.mse(state.sur_params, x_safe, r / state.reward_scale, w),
             buffer_fill=jnp.sum(state.buffer.valid).astype(jnp.int32),
             alpha=alpha_schedule(state.epoch, state.hyper.alpha_start, state.hyper.alpha_end, state.hyper.decay_epochs),
             beta=beta_schedule(state.epoch, state.hyper.beta, state.hyper.decay_epochs),
