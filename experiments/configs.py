@@ -76,7 +76,7 @@ class RunConfig:
     """One training run. Field docs are the flag help texts (``metadata['help']``)."""
 
     # target
-    target: str = _f("gmm", "target name: gmm, sparse_gmm, gmm40, planar, grasp3, grasp7")
+    target: str = _f("gmm", "target name: gmm, sparse_gmm, gmm40, planar, gmm_rot (contextual), grasp3, grasp7")
     target_kwargs: Any = _f((), "target factory arguments as key=value pairs, e.g. n_links=7,prior=True",
                             "kwargs")
     box_low: Any = _f(None, "lower corner of the flow's box, one value per dimension (default: the target's)",
@@ -103,6 +103,7 @@ class RunConfig:
     flow_lr_decay: Any = _f(None, "start,length,factor: the flow's learning rate falls exponentially to "
                             "flow_lr*factor between epochs start and start+length (default: constant)", "floats")
     pretrain_steps: int = _f(500, "maximum-likelihood steps fitting the flow to the uniform on the box (0: none)")
+    actions_per_context: int = _f(1, "contextual targets: actions drawn per context each epoch (batch/actions contexts)")
     # traced hyperparameters (Hyper)
     alpha_start: float = _f(0.9, "entropy weight at epoch 0")
     alpha_end: float = _f(0.5, "entropy weight after the decay")
@@ -150,7 +151,8 @@ MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
     num_layers=8, num_bins=16, surrogate_hidden=(128, 128), unscale=True, tempered_weights=True,
     beta=20.0, p_c=_pc_of_radius(0.01), batch=500, decay_epochs=400.0, epochs=1000))
 
-_POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "buffer_size", "epochs",
+_POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "buffer_size", "actions_per_context",
+             "epochs",
              "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
 
 
@@ -345,7 +347,7 @@ def train_config(cfg: RunConfig, **overrides):
     kw = dict(batch_size=cfg.batch, inner_iters=cfg.inner_iters, fresh_inner_samples=cfg.fresh_inner_samples,
               buffer_size=cfg.buffer_size, surrogate_hidden=tuple(cfg.surrogate_hidden), unscale=cfg.unscale,
               pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights,
-              flow_lr_decay=cfg.flow_lr_decay)
+              flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context)
     kw.update(overrides)
     return TrainConfig(**kw)
 
@@ -377,7 +379,8 @@ def build(cfg: RunConfig, **train_overrides) -> Built:
         box = (np.asarray(target.low, np.float32), np.asarray(target.high, np.float32))
     try:
         flow = make_flow(cfg.flow, target.dim, num_layers=cfg.num_layers, hidden=cfg.hidden, num_bins=cfg.num_bins,
-                         bound=cfg.bound, depth=cfg.depth, box=box, seed=cfg.flow_seed)
+                         bound=cfg.bound, depth=cfg.depth, box=box, seed=cfg.flow_seed,
+                         context_dim=target.feature_dim if envs.is_contextual(target) else 0)
         trainer = make_trainer(flow, target, train_config(cfg, **train_overrides))
         hyper = hyper_of(cfg)
     except ValueError as err:

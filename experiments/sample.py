@@ -2,6 +2,7 @@
 
     python -m experiments.sample --workdir=runs/gmm_default --num_samples=5000
     python -m experiments.sample --workdir=models/grasp3 --reevaluate --top_k=25 --render
+    python -m experiments.sample --workdir=runs/gmm_rot_default --context=1.0 --reevaluate
 
 ``--workdir`` is a run's work directory or a shipped policy's folder in ``models/`` (the
 same layout: ``checkpoints/`` written by train.py; ``models/NAME`` absent from the cwd is
@@ -18,6 +19,11 @@ Writes ``--out`` (default ``<workdir>/samples.npz``) with
   ``success`` (N,) (planar: ‖tip − goal‖ < 0.3; grasps: the simulator's verdict);
 
 and beside it ``samples.png`` (the figure of the target, e.g. grasp3's 20 yaw slices).
+
+A run on a contextual target (gmm_rot) samples p(x | c) at ``--context`` (required
+there: c's C numbers, comma-separated, e.g. the angle of gmm_rot); everything after the
+sampling (re-evaluation, rankings, the figure) is that of the plain target at c
+(``ContextualTarget.at``), and the npz holds ``context`` (C,) as well.
 
 With ``--top_k`` K (and ``--reevaluate``) two rankings of the N samples are compared:
 
@@ -50,7 +56,7 @@ import envs
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
 
-__all__ = ["load_run", "success_fn", "importance_ranking", "retry_success", "sample", "main"]
+__all__ = ["load_run", "success_fn", "parse_context", "importance_ranking", "retry_success", "sample", "main"]
 
 
 def load_run(workdir: str, simulator: str | None = None):
@@ -97,12 +103,43 @@ def _shipped(workdir: str) -> str:
 
 
 def _surrogate_of(built):
+    """The run's surrogate f (for a contextual target f(x, features(c)), on the joint box)."""
     from flowps_jax.surrogate import make_surrogate
 
     tc = built.trainer.config
     t = built.target
-    return make_surrogate(t.dim, hidden=tc.surrogate_hidden, activation=tc.surrogate_activation,
-                          low=np.asarray(t.low, np.float32), high=np.asarray(t.high, np.float32))
+    low, high = np.asarray(t.low, np.float32), np.asarray(t.high, np.float32)
+    if envs.is_contextual(t):
+        low = np.concatenate([low, np.asarray(t.feature_low, np.float32)])
+        high = np.concatenate([high, np.asarray(t.feature_high, np.float32)])
+    return make_surrogate(len(low), hidden=tc.surrogate_hidden, activation=tc.surrogate_activation,
+                          low=low, high=high)
+
+
+def parse_context(text, target) -> np.ndarray | None:
+    """The --context flag as a (C,) float32 array for a contextual target (None for a plain one).
+
+    Raises ConfigError when it is missing for a contextual target, given for a plain one, or
+    not C finite numbers.
+    """
+    contextual = envs.is_contextual(target)
+    if text is None or (isinstance(text, str) and not text.strip()):
+        if contextual:
+            raise configs.ConfigError(f"target {target.name!r} is contextual: give --context with its "
+                                      f"{target.context_dim} number(s), e.g. --context=" +
+                                      ",".join(["1.0"] * target.context_dim))
+        return None
+    if not contextual:
+        raise configs.ConfigError(f"--context applies to contextual targets; target {target.name!r} has none")
+    parts = text if isinstance(text, (list, tuple, np.ndarray)) else str(text).split(",")
+    try:
+        c = np.asarray([float(p) for p in parts], np.float64)
+    except ValueError:
+        raise configs.ConfigError(f"--context must be comma-separated numbers, got {text!r}") from None
+    if c.shape != (target.context_dim,) or not np.all(np.isfinite(c)):
+        raise configs.ConfigError(f"--context must be {target.context_dim} finite number(s) for target "
+                                  f"{target.name!r}, got {text!r}")
+    return c.astype(np.float32)
 
 
 def success_fn(target) -> Callable | None:
@@ -199,7 +236,8 @@ def _ranking_md(rows_a, rows_b) -> str:
 
 def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, reevaluate: bool = False,
            top_k: int = 0, retries: int = 10, retry_noise: float = 0.01, render: bool = False, seed: int = 0,
-           eval_batch: int = 500, simulator: str | None = None, log: Callable[[str], None] = print) -> dict:
+           eval_batch: int = 500, simulator: str | None = None, context=None,
+           log: Callable[[str], None] = print) -> dict:
     """Samples (and re-evaluates, ranks, renders) the policy of ``workdir``; returns the npz arrays."""
     for name, v in (("num_samples", num_samples), ("retries", retries), ("eval_batch", eval_batch)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -216,6 +254,12 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
 
     cfg, built, state = load_run(workdir, simulator)
     target, flow = built.target, built.flow
+    c = parse_context(context, target)
+    flow_kw = {}
+    if c is not None:  # sample p(x | c); from here on the plain target at c
+        features = jnp.asarray(target.features(jnp.asarray(c)[None]))
+        flow_kw = dict(context=features[0])
+        target = target.at(c)
     if render and target.name not in envs.GRASP_TARGET_NAMES:
         raise configs.ConfigError(f"--render draws grasp attempts; target {target.name!r} has none")
     out = out or os.path.join(workdir, "samples.npz")
@@ -224,10 +268,16 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
 
     key = jax.random.fold_in(jax.random.key(seed), 7)
     params = state.flow_params
-    x, log_p = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, key, num_samples)
+    if c is None:
+        x, log_p = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, key, num_samples)
+    else:
+        x, log_p = jax.jit(lambda p, k: flow.sample_and_log_prob(p, k, num_samples, **flow_kw))(params, key)
     sur = _surrogate_of(built)
-    s_f = jax.jit(lambda p, y: state.reward_scale * sur.apply(p, y))(state.sur_params, x)
+    z = x if c is None else jnp.concatenate([x, jnp.broadcast_to(features, (num_samples, features.shape[-1]))], -1)
+    s_f = jax.jit(lambda p, y: state.reward_scale * sur.apply(p, y))(state.sur_params, z)
     arrays = dict(x=np.asarray(x), log_prob=np.asarray(log_p), surrogate=np.asarray(s_f))
+    if c is not None:
+        arrays["context"] = c
     x_np = arrays["x"]
 
     succ = success_fn(target) if reevaluate else None
@@ -275,7 +325,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
     tmp = out + ".tmp.npz"
     np.savez(tmp, **arrays)
     os.replace(tmp, out)
-    log_p_fn = jax.jit(flow.log_prob)
+    log_p_fn = jax.jit(flow.log_prob) if c is None else jax.jit(lambda p, y: flow.log_prob(p, y, **flow_kw))
     plotting.plot_policy(target, lambda y: np.asarray(log_p_fn(params, jnp.asarray(y))), x_np,
                          os.path.join(out_dir, "samples.png"), alpha=float(cfg.alpha_end),
                          policy_reward=arrays.get("reward"), suptitle=f"{workdir}: {num_samples} samples")
@@ -318,7 +368,7 @@ def main(argv) -> int:
             raise configs.ConfigError("--workdir is required (a run's work directory or a folder in models/)")
         sample(fv.workdir, num_samples=fv.num_samples, out=fv.out, reevaluate=fv.reevaluate, top_k=fv.top_k,
                retries=fv.retries, retry_noise=fv.retry_noise, render=fv.render, seed=fv.seed,
-               simulator=fv.simulator or None)
+               simulator=fv.simulator or None, context=fv.context)
     except configs.ConfigError as err:
         print(f"sample.py: error: {err}", file=sys.stderr)
         return 2
@@ -340,6 +390,8 @@ def _define_flags() -> None:
     flags.DEFINE_float("retry_noise", 0.01, "re-try noise: standard deviation as a share of the box width")
     flags.DEFINE_boolean("render", False, "render the top-k attempts by surrogate (grasp targets)")
     flags.DEFINE_integer("seed", 0, "seed of the samples")
+    flags.DEFINE_string("context", None, "contextual targets (gmm_rot): the context c to sample p(x | c) at, "
+                        "comma-separated (gmm_rot: the angle in radians)")
     flags.DEFINE_string("simulator", None, "grasp targets: re-evaluate with 'mjx' or 'mujoco' (plain MuJoCo, "
                         "fast on a CPU) instead of the run's own backend")
 

@@ -21,7 +21,12 @@ Writes into ``--workdir`` (default ``runs/<target>_default``):
 * ``metrics.jsonl`` one line per chunk of ``--chunk`` epochs: the chunk's mean of every
   per-epoch metric of the trainer, with ``epoch`` = epochs done;
 * ``metrics.json``  the final yardsticks (``Trainer.evaluate``) and run totals;
-* ``policy.png``    target and policy side by side; ``curves.png`` training curves.
+* ``policy.png``    target and policy side by side (a contextual target such as gmm_rot:
+  ``policy_c0.png`` ... at three of its held-out contexts); ``curves.png`` training curves.
+
+A contextual target (``--target=gmm_rot``) trains the conditional flow p(x | c); its
+``metrics.json`` holds the yardsticks averaged over the target's held-out contexts, the
+worst context's (``coverage_min``, ``precision_min``) and the per-context values.
 
 Rerunning on the same work directory resumes from the latest checkpoint (a run killed
 and resumed ends bitwise equal to an uninterrupted one: every epoch's key comes from
@@ -43,10 +48,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import envs
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
 
-__all__ = ["train", "default_workdir", "read_jsonl", "flags_config", "main"]
+__all__ = ["train", "default_workdir", "read_jsonl", "flags_config", "plot_context", "main"]
 
 
 def default_workdir(cfg: configs.RunConfig) -> str:
@@ -157,12 +163,18 @@ def finish(workdir: str, cfg: configs.RunConfig, built: configs.Built, state, *,
     _write_json(os.path.join(workdir, "metrics.json"), final)
 
     params = state.flow_params
-    x, _ = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, plot_key, cfg.plot_samples)
-    log_p = jax.jit(flow.log_prob)
     alpha = float(cfg.alpha_end)
-    plotting.plot_policy(target, lambda y: np.asarray(log_p(params, jnp.asarray(y))), np.asarray(x),
-                         os.path.join(workdir, "policy.png"), alpha=alpha,
-                         suptitle=f"{cfg.target}, {cfg.flow}, epoch {int(state.epoch)}")
+    if envs.is_contextual(target):
+        contexts = np.asarray(target.eval_contexts)
+        for j, i in enumerate(np.linspace(0, len(contexts) - 1, min(3, len(contexts))).astype(int)):
+            plot_context(built, params, contexts[i], plot_key, cfg.plot_samples, os.path.join(workdir, f"policy_c{j}.png"),
+                         alpha=alpha, suptitle=f"{cfg.target}, {cfg.flow}, epoch {int(state.epoch)}")
+    else:
+        x, _ = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, plot_key, cfg.plot_samples)
+        log_p = jax.jit(flow.log_prob)
+        plotting.plot_policy(target, lambda y: np.asarray(log_p(params, jnp.asarray(y))), np.asarray(x),
+                             os.path.join(workdir, "policy.png"), alpha=alpha,
+                             suptitle=f"{cfg.target}, {cfg.flow}, epoch {int(state.epoch)}")
     records = read_jsonl(os.path.join(workdir, "metrics.jsonl"))
     if records:
         keys = [k for k in ("reward_mean", "loss", "entropy", "alpha", "surrogate_mse", "buffer_fill")
@@ -170,6 +182,23 @@ def finish(workdir: str, cfg: configs.RunConfig, built: configs.Built, state, *,
         plotting.plot_training_curves(records, os.path.join(workdir, "curves.png"), keys=keys,
                                       suptitle=f"{cfg.target}, {cfg.flow}")
     return final
+
+
+def plot_context(built: configs.Built, params, context, key, num: int, path: str, *, alpha: float,
+                 suptitle: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Samples (num, D) of p(. | c) at one context c (C,) of a contextual target, their log p,
+    and the figure of the target's tempered density at c beside the policy's (``path``)."""
+    from flowps_jax import plotting
+
+    target, flow = built.target, built.flow
+    c = np.asarray(context, np.float32).reshape(target.context_dim)
+    e = jnp.asarray(target.features(jnp.asarray(c)[None])[0])
+    x, log_p = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, key, num, context=e)
+    lp = jax.jit(lambda y: flow.log_prob(params, y, context=e))
+    shown = ", ".join(f"{v:.3f}" for v in c)
+    plotting.plot_policy(target.at(c), lambda y: np.asarray(lp(jnp.asarray(y))), np.asarray(x), path,
+                         alpha=alpha, suptitle=f"{suptitle}; context c = ({shown})")
+    return np.asarray(x), np.asarray(log_p)
 
 
 def train(cfg: configs.RunConfig, workdir: str | None = None, *, progress: bool = True,
@@ -219,7 +248,8 @@ def train(cfg: configs.RunConfig, workdir: str | None = None, *, progress: bool 
     bar.close()
     final = finish(workdir, cfg, built, state, wall_s=time.time() - t0)
     log(f"{workdir}: epoch {final['epoch']}: " + ", ".join(
-        f"{k}={final[k]:.4g}" for k in ("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "forward_kl",
+        f"{k}={final[k]:.4g}" for k in ("coverage", "coverage_min", "coverage_of_hits", "precision", "precision_min",
+                                         "emc", "mmd2", "forward_kl",
                                          "success_rate", "reward_mean", "entropy") if k in final))
     return final
 

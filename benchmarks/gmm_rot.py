@@ -1,0 +1,230 @@
+"""One conditional policy for every rotation of the gmm, against a policy trained per context.
+
+    python -m benchmarks.gmm_rot --out=benchmarks/results/gmm_rot_gpu       # GPU budget (see GPU below)
+    python -m benchmarks.gmm_rot --quick --out=/tmp/gmm_rot_cpu             # CPU check: a small budget
+
+``gmm_rot`` (envs/contextual.py, METHOD.md §9): q~(x | c) is the thesis's gmm rotated by c in
+[0, 2 pi). In one run, as vmapped programs:
+
+* conditional: the seeds of ``--seeds`` (one program) train p(x | c) on fresh contexts every
+  epoch (``--cond_*`` settings); every ``--every`` epochs it is evaluated at the target's J
+  held-out contexts (``eval_contexts``, J = ``--contexts``), METHOD §6's yardsticks at each;
+* baseline: the unconditional method (the README main job's settings, ``configs.MAIN_JOB``)
+  trained separately at each of the first ``--baseline_contexts`` held-out contexts
+  (``ContextualTarget.at(c)``, one program vmapped over the contexts), evaluated at its own
+  context every ``--every`` epochs.
+
+The goal (METHOD §9) is coverage 1.0 and precision >= 0.9 at the held-out contexts. "Attempts
+to the goal" are reward evaluations up to the first evaluation that meets it: for the
+conditional run its total (the goal met by the mean over the J contexts, and by every one of
+them), for the baseline each context's own run. Writes ``<out>/gmm_rot.json`` (settings,
+curves, per-seed and per-context rows, wall times, device) and prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import app, flags
+
+import envs
+from experiments import configs
+from flowps_jax.flows import make_flow
+from flowps_jax.train import default_hyper, make_trainer
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("out", "/tmp/gmm_rot", "output directory")
+flags.DEFINE_string("seeds", "0,1", "seeds of the conditional run (one vmapped program)")
+flags.DEFINE_integer("contexts", 25, "held-out contexts J of the conditional's evaluation")
+flags.DEFINE_integer("baseline_contexts", 20, "held-out contexts with an unconditional run each (0: none)")
+flags.DEFINE_integer("every", 100, "epochs between evaluations")
+flags.DEFINE_integer("eval_samples", 2000, "policy samples per context and evaluation")
+flags.DEFINE_integer("cond_epochs", 3000, "conditional: epochs")
+flags.DEFINE_integer("cond_batch", 2000, "conditional: samples (and contexts) per epoch")
+flags.DEFINE_float("cond_decay_epochs", 1000.0, "conditional: epochs of the alpha ramp 0.9 -> 0.5")
+flags.DEFINE_integer("cond_hidden", 128, "conditional: width of the flow's conditioners")
+flags.DEFINE_integer("cond_layers", 8, "conditional: coupling layers")
+flags.DEFINE_string("cond_surrogate", "256,256", "conditional: surrogate hidden widths")
+flags.DEFINE_integer("cond_buffer", 1024, "conditional: buffer size (pairs)")
+flags.DEFINE_float("cond_beta", 20.0, "conditional: M-projection weight")
+flags.DEFINE_integer("baseline_epochs", 1000, "baseline: epochs per context (main job: 1,000)")
+flags.DEFINE_boolean("quick", False, "CPU check: small budgets (overrides the budget flags)")
+
+GOAL_COVERAGE, GOAL_PRECISION = 1.0, 0.9
+
+
+def _cond_config(quick: bool) -> configs.RunConfig:
+    """The conditional run's RunConfig: the main job's algorithm settings with a wider flow,
+    surrogate and buffer (the pairs spread over the context circle)."""
+    if quick:
+        over = dict(epochs=600, batch=500, decay_epochs=250.0, hidden=64, num_layers=6,
+                    surrogate_hidden=(128, 128), buffer_size=512)
+    else:
+        over = dict(epochs=FLAGS.cond_epochs, batch=FLAGS.cond_batch, decay_epochs=FLAGS.cond_decay_epochs,
+                    hidden=FLAGS.cond_hidden, num_layers=FLAGS.cond_layers,
+                    surrogate_hidden=tuple(int(v) for v in FLAGS.cond_surrogate.split(",")),
+                    buffer_size=FLAGS.cond_buffer)
+    return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
+                            beta=FLAGS.cond_beta, **over)
+
+
+def _meets(cov, prec):
+    return (np.asarray(cov) >= GOAL_COVERAGE - 1e-6) & (np.asarray(prec) >= GOAL_PRECISION)
+
+
+def _first(evals, ok):
+    """Evaluations at the first record that meets the goal (None if none does)."""
+    idx = np.flatnonzero(ok)
+    return int(evals[idx[0]]) if idx.size else None
+
+
+def _chunks(total, every):
+    done = 0
+    while done < total:
+        n = min(every, total - done)
+        done += n
+        yield n, done
+
+
+def run_conditional(cfg: configs.RunConfig, seeds, every, eval_samples, log):
+    built = configs.build(cfg)
+    trainer = built.trainer
+    keys = jnp.stack([jax.random.key(s) for s in seeds])
+    hyper = jax.tree.map(lambda v: jnp.broadcast_to(v, (len(seeds),)), built.hyper)
+    t0 = time.time()
+    states = jax.jit(jax.vmap(trainer.init))(keys, hyper)
+    chunk = jax.jit(jax.vmap(trainer.run_chunk, (0, None)), static_argnums=1)
+    evaluate = jax.jit(jax.vmap(trainer.evaluate, (0, 0, None)), static_argnums=2)
+    curve = []
+    for n, done in _chunks(cfg.epochs, every):
+        states, _ = chunk(states, n)
+        ev = jax.device_get(evaluate(states, jax.vmap(lambda k: jax.random.fold_in(k, 1))(states.key), eval_samples))
+        rec = dict(epoch=done, evaluations=np.asarray(states.num_evaluations).tolist(),
+                   coverage=ev["coverage"].tolist(), coverage_min=ev["coverage_min"].tolist(),
+                   precision=ev["precision"].tolist(), precision_min=ev["precision_min"].tolist(),
+                   coverage_per_context=ev["coverage_per_context"].tolist(),
+                   precision_per_context=ev["precision_per_context"].tolist(),
+                   wall_s=round(time.time() - t0, 1))
+        curve.append(rec)
+        log(f"conditional epoch {done}: coverage {np.round(ev['coverage'], 3)} (min {np.round(ev['coverage_min'], 3)}), "
+            f"precision {np.round(ev['precision'], 3)} (min {np.round(ev['precision_min'], 3)}), "
+            f"{rec['wall_s']} s")
+    rows = []
+    for i, seed in enumerate(seeds):
+        evals = np.array([r["evaluations"][i] for r in curve])
+        cov = np.array([r["coverage"][i] for r in curve])
+        prec = np.array([r["precision"][i] for r in curve])
+        cov_min = np.array([r["coverage_min"][i] for r in curve])
+        prec_min = np.array([r["precision_min"][i] for r in curve])
+        rows.append(dict(seed=seed, coverage=cov[-1], precision=prec[-1], coverage_min=cov_min[-1],
+                         precision_min=prec_min[-1],
+                         contexts_meeting_goal=int(np.sum(_meets(curve[-1]["coverage_per_context"][i],
+                                                                 curve[-1]["precision_per_context"][i]))),
+                         evaluations=int(evals[-1]),
+                         evaluations_to_goal_mean=_first(evals, _meets(cov, prec)),
+                         evaluations_to_goal_every_context=_first(evals, _meets(cov_min, prec_min))))
+    return rows, curve, time.time() - t0
+
+
+def run_baseline(cond_cfg: configs.RunConfig, num, epochs, every, eval_samples, log):
+    """The main job's unconditional method at each of the first ``num`` held-out contexts."""
+    target = envs.make_target("gmm_rot", **dict(cond_cfg.target_kwargs))
+    contexts = jnp.asarray(target.eval_contexts[:num])
+    cfg = configs.main_job(target="gmm", epochs=epochs)
+    tc = configs.train_config(cfg)
+    flow = make_flow(cfg.flow, 2, num_layers=cfg.num_layers, hidden=cfg.hidden, num_bins=cfg.num_bins,
+                     bound=cfg.bound, depth=cfg.depth, box=(target.low, target.high), seed=cfg.flow_seed)
+    hyper = default_hyper(**{k: getattr(cfg, k) for k in configs.HYPER_FIELDS})
+
+    def trainer_at(c):
+        return make_trainer(flow, target.at(c), tc)
+
+    keys = jnp.stack([jax.random.key(1000 + j) for j in range(num)])
+    t0 = time.time()
+    states = jax.jit(jax.vmap(lambda c, k: trainer_at(c).init(k, hyper)))(contexts, keys)
+    chunk = jax.jit(jax.vmap(lambda c, s, n: trainer_at(c).run_chunk(s, n)[0], (0, 0, None)), static_argnums=2)
+    evaluate = jax.jit(jax.vmap(lambda c, s: trainer_at(c).evaluate(s, jax.random.fold_in(s.key, 1), eval_samples)))
+    curve = []
+    for n, done in _chunks(epochs, every):
+        states = chunk(contexts, states, n)
+        ev = jax.device_get(evaluate(contexts, states))
+        curve.append(dict(epoch=done, evaluations=np.asarray(states.num_evaluations).tolist(),
+                          coverage=ev["coverage"].tolist(), precision=ev["precision"].tolist(),
+                          wall_s=round(time.time() - t0, 1)))
+        log(f"baseline epoch {done}: contexts at the goal {int(np.sum(_meets(ev['coverage'], ev['precision'])))}"
+            f"/{num}, precision median {np.median(ev['precision']):.3f}, {curve[-1]['wall_s']} s")
+    rows = []
+    for j in range(num):
+        evals = np.array([r["evaluations"][j] for r in curve])
+        cov = np.array([r["coverage"][j] for r in curve])
+        prec = np.array([r["precision"][j] for r in curve])
+        rows.append(dict(context=float(contexts[j, 0]), coverage=cov[-1], precision=prec[-1],
+                         evaluations_to_goal=_first(evals, _meets(cov, prec))))
+    return rows, curve, time.time() - t0, cfg
+
+
+def main(argv):
+    del argv
+    seeds = [int(s) for s in FLAGS.seeds.split(",") if s.strip()]
+    if not seeds:
+        print("gmm_rot.py: error: --seeds needs at least one seed", file=sys.stderr)
+        return 2
+    if FLAGS.contexts < 1 or FLAGS.every < 1 or not 0 <= FLAGS.baseline_contexts <= FLAGS.contexts:
+        print(f"gmm_rot.py: error: need --contexts >= 1, --every >= 1 and 0 <= --baseline_contexts <= --contexts, "
+              f"got {FLAGS.contexts}, {FLAGS.every}, {FLAGS.baseline_contexts}", file=sys.stderr)
+        return 2
+    os.makedirs(FLAGS.out, exist_ok=True)
+    cfg = _cond_config(FLAGS.quick)
+    base_epochs = 400 if FLAGS.quick else FLAGS.baseline_epochs
+    log = lambda m: print(m, flush=True)  # noqa: E731
+    log(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
+    cond_rows, cond_curve, cond_wall = run_conditional(cfg, seeds, FLAGS.every, FLAGS.eval_samples, log)
+    result = dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), host=platform.node(),
+                  date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), goal=dict(
+                      coverage=GOAL_COVERAGE, precision=GOAL_PRECISION),
+                  conditional=dict(config=cfg.to_dict(), rows=cond_rows, curve=cond_curve, wall_s=round(cond_wall, 1)))
+    base_rows = []
+    if FLAGS.baseline_contexts:
+        base_rows, base_curve, base_wall, base_cfg = run_baseline(cfg, FLAGS.baseline_contexts, base_epochs,
+                                                                  FLAGS.every, FLAGS.eval_samples, log)
+        result["baseline"] = dict(config=base_cfg.to_dict(), rows=base_rows, curve=base_curve,
+                                  wall_s=round(base_wall, 1))
+    with open(os.path.join(FLAGS.out, "gmm_rot.json"), "w") as fh:
+        json.dump(result, fh, indent=1, default=float)
+    log(table(result))
+    return 0
+
+
+def table(result) -> str:
+    """Markdown summary of a gmm_rot.json record."""
+    lines = ["| run | coverage (mean / min over contexts) | precision (mean / min) | contexts at goal | "
+             "evaluations | to goal (mean) | to goal (every context) |", "|---|---|---|---|---|---|---|"]
+    for r in result["conditional"]["rows"]:
+        j = len(result["conditional"]["curve"][-1]["coverage_per_context"][0])
+        lines.append(f"| conditional, seed {r['seed']} | {r['coverage']:.3f} / {r['coverage_min']:.3f} | "
+                     f"{r['precision']:.3f} / {r['precision_min']:.3f} | {r['contexts_meeting_goal']}/{j} | "
+                     f"{r['evaluations']:,} | {r['evaluations_to_goal_mean'] or '-'} | "
+                     f"{r['evaluations_to_goal_every_context'] or '-'} |")
+    base = result.get("baseline")
+    if base:
+        rows = base["rows"]
+        reached = [r["evaluations_to_goal"] for r in rows if r["evaluations_to_goal"] is not None]
+        cov = np.array([r["coverage"] for r in rows])
+        prec = np.array([r["precision"] for r in rows])
+        ok = int(np.sum(_meets(cov, prec)))
+        med = f"{int(np.median(reached)):,} (median of {len(reached)})" if reached else "-"
+        lines.append(f"| baseline, one run per context ({len(rows)}) | {cov.mean():.3f} / {cov.min():.3f} | "
+                     f"{prec.mean():.3f} / {prec.min():.3f} | {ok}/{len(rows)} | "
+                     f"{int(base['curve'][-1]['evaluations'][0]):,} per context | {med} per context | - |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    app.run(main)
