@@ -1,7 +1,7 @@
 """One conditional policy for every rotation of the gmm, against a policy trained per context.
 
-    python -m benchmarks.gmm_rot --out=benchmarks/results/gmm_rot_gpu       # GPU budget (see GPU below)
-    python -m benchmarks.gmm_rot --quick --out=/tmp/gmm_rot_cpu             # CPU check: a small budget
+    python -m benchmarks.gmm_rot --out=benchmarks/results/gmm_rot_gpu       # the full run (GPU)
+    python -m benchmarks.gmm_rot --quick --seeds=0 --baseline_contexts=2 --eval_samples=1000   # CPU check
 
 ``gmm_rot`` (envs/contextual.py, METHOD.md §9): q~(x | c) is the thesis's gmm rotated by c in
 [0, 2 pi). In one run, as vmapped programs:
@@ -17,7 +17,11 @@
 The goal (METHOD §9) is coverage 1.0 and precision >= 0.9 at the held-out contexts. "Attempts
 to the goal" are reward evaluations up to the first evaluation that meets it: for the
 conditional run its total (the goal met by the mean over the J contexts, and by every one of
-them), for the baseline each context's own run. Writes ``<out>/gmm_rot.json`` (settings,
+them), for the baseline each context's own run.
+
+The full run (the flag defaults: 4 seeds x 3,000 epochs x 2,000 pairs for the conditional,
+20 contexts x 1,000 epochs x 500 for the baseline, evaluations every 100 epochs) is sized
+for one GPU; ``--quick`` is a CPU check of the same programs at a small budget. Writes ``<out>/gmm_rot.json`` (settings,
 curves, per-seed and per-context rows, wall times, device) and prints a markdown table.
 """
 
@@ -41,7 +45,7 @@ from flowps_jax.train import default_hyper, make_trainer
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("out", "/tmp/gmm_rot", "output directory")
-flags.DEFINE_string("seeds", "0,1", "seeds of the conditional run (one vmapped program)")
+flags.DEFINE_string("seeds", "0,1,2,3", "seeds of the conditional run (one vmapped program)")
 flags.DEFINE_integer("contexts", 25, "held-out contexts J of the conditional's evaluation")
 flags.DEFINE_integer("baseline_contexts", 20, "held-out contexts with an unconditional run each (0: none)")
 flags.DEFINE_integer("every", 100, "epochs between evaluations")
@@ -55,7 +59,9 @@ flags.DEFINE_string("cond_surrogate", "256,256", "conditional: surrogate hidden 
 flags.DEFINE_integer("cond_buffer", 1024, "conditional: buffer size (pairs)")
 flags.DEFINE_float("cond_beta", 20.0, "conditional: M-projection weight")
 flags.DEFINE_integer("baseline_epochs", 1000, "baseline: epochs per context (main job: 1,000)")
-flags.DEFINE_boolean("quick", False, "CPU check: small budgets (overrides the budget flags)")
+flags.DEFINE_boolean("conditional", True, "train the conditional run (--noconditional: the baseline alone)")
+flags.DEFINE_boolean("quick", False, "CPU check: 500 epochs of 500 for both runs, the conditional's flow of "
+                     "width 64 and a 128x128 surrogate (overrides the budget flags)")
 
 GOAL_COVERAGE, GOAL_PRECISION = 1.0, 0.9
 
@@ -64,7 +70,7 @@ def _cond_config(quick: bool) -> configs.RunConfig:
     """The conditional run's RunConfig: the main job's algorithm settings with a wider flow,
     surrogate and buffer (the pairs spread over the context circle)."""
     if quick:
-        over = dict(epochs=600, batch=500, decay_epochs=250.0, hidden=64, num_layers=6,
+        over = dict(epochs=500, batch=500, decay_epochs=200.0, hidden=64, num_layers=8,
                     surrogate_hidden=(128, 128), buffer_size=512)
     else:
         over = dict(epochs=FLAGS.cond_epochs, batch=FLAGS.cond_batch, decay_epochs=FLAGS.cond_decay_epochs,
@@ -182,14 +188,16 @@ def main(argv):
         return 2
     os.makedirs(FLAGS.out, exist_ok=True)
     cfg = _cond_config(FLAGS.quick)
-    base_epochs = 400 if FLAGS.quick else FLAGS.baseline_epochs
+    base_epochs = 500 if FLAGS.quick else FLAGS.baseline_epochs
     log = lambda m: print(m, flush=True)  # noqa: E731
     log(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
-    cond_rows, cond_curve, cond_wall = run_conditional(cfg, seeds, FLAGS.every, FLAGS.eval_samples, log)
     result = dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), host=platform.node(),
                   date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), goal=dict(
-                      coverage=GOAL_COVERAGE, precision=GOAL_PRECISION),
-                  conditional=dict(config=cfg.to_dict(), rows=cond_rows, curve=cond_curve, wall_s=round(cond_wall, 1)))
+                      coverage=GOAL_COVERAGE, precision=GOAL_PRECISION))
+    if FLAGS.conditional:
+        cond_rows, cond_curve, cond_wall = run_conditional(cfg, seeds, FLAGS.every, FLAGS.eval_samples, log)
+        result["conditional"] = dict(config=cfg.to_dict(), rows=cond_rows, curve=cond_curve,
+                                     wall_s=round(cond_wall, 1))
     base_rows = []
     if FLAGS.baseline_contexts:
         base_rows, base_curve, base_wall, base_cfg = run_baseline(cfg, FLAGS.baseline_contexts, base_epochs,
@@ -206,7 +214,7 @@ def table(result) -> str:
     """Markdown summary of a gmm_rot.json record."""
     lines = ["| run | coverage (mean / min over contexts) | precision (mean / min) | contexts at goal | "
              "evaluations | to goal (mean) | to goal (every context) |", "|---|---|---|---|---|---|---|"]
-    for r in result["conditional"]["rows"]:
+    for r in result.get("conditional", {}).get("rows", []):
         j = len(result["conditional"]["curve"][-1]["coverage_per_context"][0])
         lines.append(f"| conditional, seed {r['seed']} | {r['coverage']:.3f} / {r['coverage_min']:.3f} | "
                      f"{r['precision']:.3f} / {r['precision_min']:.3f} | {r['contexts_meeting_goal']}/{j} | "

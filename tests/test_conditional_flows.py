@@ -19,25 +19,11 @@ import pytest
 
 from flowps_jax.flows import FLOW_KINDS, make_flow
 from flowps_jax.pretrain import kl_from_uniform, pretrain_uniform
+from tests.test_flows import _perturb, _zeros  # the unconditional tests' parameter helpers
 
 SMALL = dict(num_layers=2, hidden=8, depth=1, num_bins=5)
 BOUND = 4.0
 C = 2
-
-
-def _perturb(params, seed, scale=0.5, lu_scale=0.2):
-    rng = np.random.default_rng(seed)
-
-    def add(path, leaf):
-        s = lu_scale if "linear" in jax.tree_util.keystr(path) else scale
-        return np.asarray(leaf) + s * rng.normal(size=leaf.shape).astype(np.float32)
-
-    return jax.tree_util.tree_map_with_path(add, params)
-
-
-def _zeros(flow):
-    return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype),
-                        jax.eval_shape(flow.init, jax.random.key(0)))
 
 
 @functools.lru_cache(maxsize=None)
