@@ -127,10 +127,10 @@ def pretrain_uniform(flow: Flow, params: Params, key: jax.Array, low: jax.Array,
     raise ValueError(
         f"steps and batch_size must be >= 1, got steps={steps}, "
         f"batch_size={batch_size}")
-  if (context_sampler is None) != (flow.context_dim == 0):
+  if (context_sampler is None) != (getattr(flow, "context_dim", 0) == 0):
     raise ValueError(
         "context_sampler is needed for a conditional flow and only there; got "
-        f"flow.context_dim={flow.context_dim}, context_sampler={context_sampler!r}")
+        f"flow.context_dim={getattr(flow, 'context_dim', 0)}, context_sampler={context_sampler!r}")
   return _pretrain(flow, params, key, low, high, learning_rate,
                    steps=steps, batch_size=batch_size, objective=objective,
                    context_sampler=context_sampler)

@@ -386,8 +386,8 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         raise ValueError(f"flow.dim={flow.dim} differs from target.dim={target.dim}")
     contextual = hasattr(target, "sample_context")
     feature_dim = int(target.feature_dim) if contextual else 0
-    if flow.context_dim != feature_dim:
-        raise ValueError(f"flow.context_dim={flow.context_dim} differs from the target's context features "
+    if getattr(flow, "context_dim", 0) != feature_dim:
+        raise ValueError(f"flow.context_dim={getattr(flow, 'context_dim', 0)} differs from the target's context features "
                          f"({feature_dim}: target {getattr(target, 'name', target)!r} is "
                          f"{'contextual' if contextual else 'not contextual'})")
     if config.actions_per_context != 1 and not contextual:
