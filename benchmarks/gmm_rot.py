@@ -198,16 +198,23 @@ def main(argv):
         cond_rows, cond_curve, cond_wall = run_conditional(cfg, seeds, FLAGS.every, FLAGS.eval_samples, log)
         result["conditional"] = dict(config=cfg.to_dict(), rows=cond_rows, curve=cond_curve,
                                      wall_s=round(cond_wall, 1))
+        _write(result)  # the conditional record survives a baseline that is cut short
     base_rows = []
     if FLAGS.baseline_contexts:
         base_rows, base_curve, base_wall, base_cfg = run_baseline(cfg, FLAGS.baseline_contexts, base_epochs,
                                                                   FLAGS.every, FLAGS.eval_samples, log)
         result["baseline"] = dict(config=base_cfg.to_dict(), rows=base_rows, curve=base_curve,
                                   wall_s=round(base_wall, 1))
-    with open(os.path.join(FLAGS.out, "gmm_rot.json"), "w") as fh:
-        json.dump(result, fh, indent=1, default=float)
+    _write(result)
     log(table(result))
     return 0
+
+
+def _write(result) -> None:
+    path = os.path.join(FLAGS.out, "gmm_rot.json")
+    with open(path + ".tmp", "w") as fh:
+        json.dump(result, fh, indent=1, default=float)
+    os.replace(path + ".tmp", path)
 
 
 def table(result) -> str:
