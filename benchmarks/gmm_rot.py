@@ -58,6 +58,9 @@ flags.DEFINE_integer("cond_layers", 8, "conditional: coupling layers")
 flags.DEFINE_string("cond_surrogate", "256,256", "conditional: surrogate hidden widths")
 flags.DEFINE_integer("cond_buffer", 1024, "conditional: buffer size (pairs)")
 flags.DEFINE_float("cond_beta", 20.0, "conditional: M-projection weight")
+flags.DEFINE_float("cond_radius", 0.01, "conditional: duplicate radius of the buffer in the joint box of (x, e(c)) "
+                   "(main job: 0.01)")
+flags.DEFINE_integer("cond_actions", 1, "conditional: actions per context each epoch")
 flags.DEFINE_integer("baseline_epochs", 1000, "baseline: epochs per context (main job: 1,000)")
 flags.DEFINE_boolean("conditional", True, "train the conditional run (--noconditional: the baseline alone)")
 flags.DEFINE_boolean("quick", False, "CPU check: 500 epochs of 500 for both runs, the conditional's flow of "
@@ -77,8 +80,9 @@ def _cond_config(quick: bool) -> configs.RunConfig:
                     hidden=FLAGS.cond_hidden, num_layers=FLAGS.cond_layers,
                     surrogate_hidden=tuple(int(v) for v in FLAGS.cond_surrogate.split(",")),
                     buffer_size=FLAGS.cond_buffer)
+    p_c = float(np.exp(-0.5 * FLAGS.cond_radius**2) / np.sqrt(2.0 * np.pi))
     return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
-                            beta=FLAGS.cond_beta, **over)
+                            beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions, **over)
 
 
 def _meets(cov, prec):
