@@ -1,39 +1,40 @@
 """Target registry: ``make_target(name, **kwargs) -> Target`` (docs/ARCHITECTURE.md).
 
-Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py) and grasp3, grasp7 (envs/grasp.py,
-imported only when asked for, so the analytic targets never load MuJoCo).  A user's own
+Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py), the contextual gmm_rot
+(envs/contextual.py: a ``ContextualTarget``, rewards r(x, c)) and grasp3, grasp7 and the
+contextual grasp7_pose (the brick's pose on the tray; envs/grasp.py, imported only when asked
+for, so the analytic targets never load MuJoCo).  A user's own
 reward becomes a target with ``target_from_reward(fn, low, high, host=...)``
 (envs/custom.py), or ``make_target(fn, low=..., high=...)``.
-
-Targets with a context c (a reward r(x, c), envs/contextual.py): ``make_context_target(name,
-**kwargs) -> ContextTarget``; names: grasp7_pose (the brick's pose on the tray, envs/grasp.py).
 """
 
 from __future__ import annotations
 
 import inspect
 
+from envs.contextual import ContextualTarget, is_contextual, make_gmm_rot
 from envs.custom import target_from_reward
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
-__all__ = ["Target", "TARGET_NAMES", "GRASP_TARGET_NAMES", "CONTEXT_TARGET_NAMES", "make_target",
-           "make_context_target", "target_from_reward"]
+__all__ = ["Target", "ContextualTarget", "TARGET_NAMES", "GRASP_TARGET_NAMES", "CONTEXTUAL_TARGET_NAMES",
+           "is_contextual", "make_target", "target_from_reward"]
 
 # The simulated grasps (envs/grasp.py): a rollout and a 7-DOF grasp map in Target.info.
 GRASP_TARGET_NAMES = ("grasp3", "grasp7")
-TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar") + GRASP_TARGET_NAMES
-# Targets with a context (envs/contextual.py): reward r(x, c).
-CONTEXT_TARGET_NAMES = ("grasp7_pose",)
+# Targets with a context: make_target returns a ContextualTarget (rewards r(x, c)).
+CONTEXTUAL_TARGET_NAMES = ("gmm_rot", "grasp7_pose")
+TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar", "gmm_rot") + GRASP_TARGET_NAMES + ("grasp7_pose",)
 
 _ANALYTIC = {
     "gmm": make_gmm,
     "sparse_gmm": make_sparse_gmm,
     "gmm40": make_gmm40,
     "planar": make_planar,
+    "gmm_rot": make_gmm_rot,
 }
 
 
-def make_target(name, **kwargs) -> Target:
+def make_target(name, **kwargs) -> Target | ContextualTarget:
     """Build the target ``name`` with factory keyword arguments ``kwargs``.
 
     ``name`` may also be a reward function: ``make_target(fn, low=..., high=..., **kw)`` is
@@ -47,9 +48,11 @@ def make_target(name, **kwargs) -> Target:
         factory, args = target_from_reward, (name,)
     elif name not in TARGET_NAMES:
         raise ValueError(f"unknown target {name!r}; valid names: {', '.join(TARGET_NAMES)}")
-    elif name in GRASP_TARGET_NAMES:
-        from envs.grasp import make_grasp_target  # lazy: MuJoCo/MJX only when needed
+    elif name in GRASP_TARGET_NAMES + ("grasp7_pose",):
+        from envs.grasp import make_grasp_pose_target, make_grasp_target  # lazy: MuJoCo/MJX
 
+        if name == "grasp7_pose":
+            return make_grasp_pose_target(**kwargs)
         return make_grasp_target(name, **kwargs)
     else:
         factory, args = _ANALYTIC[name], ()
@@ -64,19 +67,3 @@ def make_target(name, **kwargs) -> Target:
         raise ValueError(f"a reward function needs the argument(s) {missing}: its box, e.g. "
                          "make_target(fn, low=[-1, -1], high=[1, 1])")
     return factory(*args, **kwargs)
-
-
-def make_context_target(name: str, **kwargs):
-    """Build the context target ``name`` (one of ``CONTEXT_TARGET_NAMES``) with ``kwargs``.
-
-    grasp7_pose: ``envs.grasp.make_grasp_pose_target(config=None, backend="mjx", **fields)``.
-
-    Raises:
-      ValueError: unknown name (the message lists the valid ones) or keyword.
-    """
-    if name not in CONTEXT_TARGET_NAMES:
-        raise ValueError(f"unknown context target {name!r}; valid names: "
-                         f"{', '.join(CONTEXT_TARGET_NAMES)}")
-    from envs.grasp import make_grasp_pose_target  # lazy: MuJoCo/MJX only when needed
-
-    return make_grasp_pose_target(**kwargs)

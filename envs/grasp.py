@@ -391,16 +391,22 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
       backend: "mjx" (``make_pose_rollout``) or "mujoco" (plain MuJoCo behind
         ``jax.pure_callback``).
     Returns:
-      envs.contextual.ContextTarget with reward(x (N, 7), c (N, 3)) -> (N,) float32,
-      rollout(x, c) -> (reward, success, info), sample_contexts(key, n) -> (n, 3) and
-      evaluate(key, x, c, log_prob_fn=None, alpha=1.0) -> the dict of grasp7's evaluate
-      (num_yaw_modes of the grasp's yaw on the brick, yaw - c_yaw).  Concrete contexts are
-      checked (shape, range: a ValueError); traced ones for their shape.
+      envs.contextual.ContextualTarget with reward(x (N, 7), c (N, 3)) -> (N,) float32,
+      sample_context(key, n) -> (n, 3) (uniform over the range), features(c) -> (N, 4)
+      = ((x - 0.6) / 0.05, y / 0.05, cos yaw, sin yaw) in [-1, 1]^4, evaluate(key, x (S, 7),
+      c (3,), log_prob_fn=None, alpha=1.0) -> grasp7's evaluate dict at one pose
+      (num_yaw_modes of the grasp's yaw on the brick, yaw - c_yaw) and ``eval_contexts``: 100
+      fixed poses drawn from the range (numpy seed 20261216), held out from training.
+      ``info`` adds rollout(x, c) -> (reward, success, info) of pairs, evaluate_pairs(key, x,
+      c (S, 3)), the context box, the plain-MuJoCo reference and the pose helpers.  Concrete
+      contexts are checked (shape, range: a ValueError); traced ones for their shape.
     """
-    from envs.contextual import ContextTarget, uniform_contexts
+    from envs.contextual import ContextualTarget, uniform_contexts
 
     config = _target_config("grasp7_pose", config, kwargs)
     rollout = _backend_rollout(config, backend, pose=True)
+    centre = 0.5 * (gm.CONTEXT_LOW[:2] + gm.CONTEXT_HIGH[:2])
+    half = 0.5 * (gm.CONTEXT_HIGH[:2] - gm.CONTEXT_LOW[:2])
 
     def run(x, c):
         return rollout(jnp.asarray(x, jnp.float32), c)
@@ -408,19 +414,35 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
     def reward(x, c):
         return run(x, c)[0]
 
-    def evaluate(key, x, c, log_prob_fn=None, alpha=1.0):
+    def features(c):
+        c = jnp.asarray(c, jnp.float32)
+        xy = (c[..., :2] - jnp.asarray(centre, jnp.float32)) / jnp.asarray(half, jnp.float32)
+        return jnp.concatenate([xy, jnp.cos(c[..., 2:]), jnp.sin(c[..., 2:])], axis=-1)
+
+    def evaluate_pairs(key, x, c, log_prob_fn=None, alpha=1.0):
         del key, log_prob_fn, alpha  # the simulator is the yardstick; nothing is tempered
         r, success, info = run(x, c)
         yaw = jnp.asarray(x, jnp.float32)[:, 5] - jnp.asarray(c, jnp.float32)[:, 2]
         return _outcome_metrics(r, success, info, jnp.mod(yaw + math.pi, 2 * math.pi) - math.pi)
 
-    info = {"config": config, "rollout": rollout, "backend": backend,
+    def evaluate(key, x, c, log_prob_fn=None, alpha=1.0):
+        x = jnp.asarray(x, jnp.float32)
+        pairs = jnp.broadcast_to(jnp.asarray(c, jnp.float32), x.shape[:1] + (3,))
+        return evaluate_pairs(key, x, pairs, log_prob_fn, alpha)
+
+    rng = np.random.default_rng(20261216)
+    eval_contexts = rng.uniform(gm.CONTEXT_LOW, gm.CONTEXT_HIGH, (100, 3)).astype(np.float32)
+    info = {"config": config, "rollout": run, "pose_rollout": rollout, "backend": backend,
+            "evaluate_pairs": evaluate_pairs,
+            "context_low": gm.CONTEXT_LOW.copy(), "context_high": gm.CONTEXT_HIGH.copy(),
             "reference": lambda x, c: reference_rollout(np.asarray(x), config, c=np.asarray(c)),
             "default_context": gm.DEFAULT_CONTEXT.copy(),
             "actions_at_pose": lambda x, c: gm.actions_at_pose(x, c, xp=jnp),
-            "actions_at_default": lambda x, c: gm.actions_at_default(x, c, xp=jnp)}
-    return ContextTarget(name="grasp7_pose", dim=7, context_dim=3, low=GRASP7_LOW.copy(),
-                         high=GRASP7_HIGH.copy(), context_low=gm.CONTEXT_LOW.copy(),
-                         context_high=gm.CONTEXT_HIGH.copy(), reward=reward, rollout=run,
-                         sample_contexts=uniform_contexts(gm.CONTEXT_LOW, gm.CONTEXT_HIGH),
-                         evaluate=evaluate, info=info)
+            "actions_at_default": lambda x, c: gm.actions_at_default(x, c, xp=jnp),
+            "context_names": ("brick x (m)", "brick y (m)", "brick yaw (rad)")}
+    return ContextualTarget(
+        name="grasp7_pose", dim=7, low=GRASP7_LOW.copy(), high=GRASP7_HIGH.copy(),
+        context_dim=3, feature_dim=4, feature_low=-np.ones(4, np.float32),
+        feature_high=np.ones(4, np.float32),
+        sample_context=uniform_contexts(gm.CONTEXT_LOW, gm.CONTEXT_HIGH), features=features,
+        reward=reward, evaluate=evaluate, eval_contexts=eval_contexts, info=info)

@@ -213,7 +213,7 @@ def test_brick_and_hand_poses_match_mujoco_kinematics():
 ])
 def test_bad_contexts_are_one_line_errors(c, match, pose_rollout, reference):
     x = np.tile(RELATIVE[:1], (BATCH, 1))
-    host = envs.make_context_target("grasp7_pose", backend="mujoco")
+    host = envs.make_target("grasp7_pose", backend="mujoco")
     for call in (lambda: pose_rollout(x, c), lambda: reference(x, c),
                  lambda: host.reward(x, c), lambda: grasp.reference_rollout(x, c=c)):
         with pytest.raises(ValueError, match=match) as err:
@@ -225,15 +225,18 @@ def test_bad_contexts_are_one_line_errors(c, match, pose_rollout, reference):
 
 
 def test_grasp7_pose_target_on_the_host_backend_under_jit_and_vmap(reference):
-    target = envs.make_context_target("grasp7_pose", backend="mujoco")
+    target = envs.make_target("grasp7_pose", backend="mujoco")
     assert (target.name, target.dim, target.context_dim) == ("grasp7_pose", 7, 3)
     np.testing.assert_array_equal(target.low, gm.GRASP7_LOW)
-    np.testing.assert_array_equal(target.context_low, gm.CONTEXT_LOW)
-    c = jax.jit(target.sample_contexts, static_argnums=1)(jax.random.key(0), 7)
+    np.testing.assert_array_equal(target.info["context_low"], gm.CONTEXT_LOW)
+    assert envs.is_contextual(target) and target.eval_contexts.shape == (100, 3)
+    ev = target.eval_contexts
+    assert np.all((ev >= gm.CONTEXT_LOW) & (ev <= gm.CONTEXT_HIGH))
+    c = jax.jit(target.sample_context, static_argnums=1)(jax.random.key(0), 7)
     assert c.shape == (7, 3) and c.dtype == jnp.float32
     c = np.asarray(c)
     assert np.all((c >= gm.CONTEXT_LOW) & (c <= gm.CONTEXT_HIGH))
-    wide = np.asarray(target.sample_contexts(jax.random.key(1), 4000))
+    wide = np.asarray(target.sample_context(jax.random.key(1), 4000))
     assert np.all(wide.min(0) < gm.CONTEXT_LOW + 0.01 * (gm.CONTEXT_HIGH - gm.CONTEXT_LOW))
     assert np.all(wide.max(0) > gm.CONTEXT_HIGH - 0.01 * (gm.CONTEXT_HIGH - gm.CONTEXT_LOW))
     x = gm.actions_at_pose(RELATIVE[:7], c)
@@ -250,7 +253,16 @@ def test_grasp7_pose_target_on_the_host_backend_under_jit_and_vmap(reference):
     c0 = np.tile(gm.DEFAULT_CONTEXT, (7, 1))
     r7 = envs.make_target("grasp7", backend="mujoco").reward(RELATIVE[:7])
     np.testing.assert_array_equal(np.asarray(target.reward(RELATIVE[:7], c0)), np.asarray(r7))
-    metrics = jax.jit(target.evaluate)(jax.random.key(0), x, c)
+    feats = np.asarray(target.features(c))
+    assert feats.shape == (7, 4) and np.all(np.abs(feats) <= 1.0 + 1e-6)
+    np.testing.assert_allclose(feats[:, 2] ** 2 + feats[:, 3] ** 2, 1.0, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(target.features(gm.DEFAULT_CONTEXT[None])),
+                               [[0.0, 0.0, 1.0, 0.0]], atol=1e-6)
+    # evaluate at one pose is the pairs' evaluate with that pose broadcast
+    one = jax.jit(target.evaluate)(jax.random.key(0), x, c[0])
+    pairs = target.info["evaluate_pairs"](jax.random.key(0), x, np.tile(c[0], (7, 1)))
+    assert float(one["success_rate"]) == float(pairs["success_rate"])
+    metrics = jax.jit(target.info["evaluate_pairs"])(jax.random.key(0), x, c)
     assert set(metrics) == {"success_rate", "mean_reward", "mean_lift",
                             "start_penetration_rate", "nonfinite_rate", "num_yaw_modes"}
     assert float(metrics["success_rate"]) == pytest.approx(4 / 7)
@@ -258,6 +270,6 @@ def test_grasp7_pose_target_on_the_host_backend_under_jit_and_vmap(reference):
     # modes, though their world yaws are spread by the random brick yaws
     assert float(metrics["num_yaw_modes"]) == 3
     with pytest.raises(ValueError, match="grasp9_pose"):
-        envs.make_context_target("grasp9_pose")
+        envs.make_target("grasp9_pose")
     with pytest.raises(ValueError, match="bogus"):
-        envs.make_context_target("grasp7_pose", bogus=1.0)
+        envs.make_target("grasp7_pose", bogus=1.0)
