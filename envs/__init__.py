@@ -1,6 +1,6 @@
 """Target registry: ``make_target(name, **kwargs) -> Target`` (docs/ARCHITECTURE.md).
 
-Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py) and grasp3, grasp7 (envs/grasp.py,
+Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py), planar_vips (envs/planar_vips.py) and grasp3, grasp7 (envs/grasp.py,
 imported only when asked for, so the analytic targets never load MuJoCo).  A user's own
 reward becomes a target with ``target_from_reward(fn, low, high, host=...)``
 (envs/custom.py), or ``make_target(fn, low=..., high=...)``.
@@ -11,19 +11,21 @@ from __future__ import annotations
 import inspect
 
 from envs.custom import target_from_reward
+from envs.planar_vips import make_planar_vips
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
 __all__ = ["Target", "TARGET_NAMES", "GRASP_TARGET_NAMES", "make_target", "target_from_reward"]
 
 # The simulated grasps (envs/grasp.py): a rollout and a 7-DOF grasp map in Target.info.
 GRASP_TARGET_NAMES = ("grasp3", "grasp7")
-TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar") + GRASP_TARGET_NAMES
+TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar", "planar_vips") + GRASP_TARGET_NAMES
 
 _ANALYTIC = {
     "gmm": make_gmm,
     "sparse_gmm": make_sparse_gmm,
     "gmm40": make_gmm40,
     "planar": make_planar,
+    "planar_vips": make_planar_vips,
 }
 
 

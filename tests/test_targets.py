@@ -342,7 +342,7 @@ def test_planar_evaluate_on_hand_made_samples():
 
 
 def test_registry_names_and_errors():
-    assert envs.TARGET_NAMES == ("gmm", "sparse_gmm", "gmm40", "planar", "grasp3", "grasp7")
+    assert envs.TARGET_NAMES == ("gmm", "sparse_gmm", "gmm40", "planar", "planar_vips", "grasp3", "grasp7")
     with pytest.raises(ValueError, match="valid names: gmm, sparse_gmm"):
         envs.make_target("gmm8")
     with pytest.raises(ValueError, match="n_link"):
