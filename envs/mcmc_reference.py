@@ -53,7 +53,7 @@ import numpy as np
 
 from envs import targets as T
 
-__all__ = ["MCMCResult", "ISResult", "log_tempered", "run_mcmc", "run_importance", "main"]
+__all__ = ["MCMCResult", "ISResult", "log_tempered", "split_rhat", "run_mcmc", "run_importance", "main"]
 
 TARGET_ACCEPT = 0.234
 STUCK_GAP = 20.0  # nats of log pi_alpha below the median that mark a stuck chain
@@ -164,7 +164,7 @@ def _restart_stuck(key, x, logp, cov, gap: float = STUCK_GAP):
     return pick(x, x), pick(logp, logp), pick(cov, cov), jnp.sum(stuck)
 
 
-def _split_rhat(s1: np.ndarray, s2: np.ndarray, n: int) -> float:
+def split_rhat(s1: np.ndarray, s2: np.ndarray, n: int) -> float:
     """Split-R-hat from per-(chain, half) sums s1 and sums of squares s2 (C, 2), n per half."""
     means = (s1 / n).ravel()
     var = np.maximum((s2 / n).ravel() - means**2, 0.0) * n / (n - 1)
@@ -255,7 +255,7 @@ def run_mcmc(key, *, alpha: float = 0.5, n_links: int = 7, prior: bool = True,
     rate = float(chain_rate.mean())
     stderr = float(chain_rate.std(ddof=1) / math.sqrt(chains))
     names = ("success", "abs_x1", "x1", "tip_x", "tip_y")
-    rhat = {nm: _split_rhat(s1[:, :, i], s2[:, :, i], steps // 2) for i, nm in enumerate(names)}
+    rhat = {nm: split_rhat(s1[:, :, i], s2[:, :, i], steps // 2) for i, nm in enumerate(names)}
     ess = rate * (1 - rate) / stderr**2 if stderr > 0 else float("nan")
     return MCMCResult(rate=rate, stderr=stderr, rhat=rhat,
                       accept=float(s1[:, :, 6].sum() / (chains * steps)), ess=float(ess),
