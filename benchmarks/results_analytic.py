@@ -150,6 +150,27 @@ _PLANAR7 = Experiment(
     # where β >= 1 over-sharpened the policy
     variants=_WEIGHTS + (Variant("beta0", hyper=dict(beta=0.0)),), columns=_PLANAR_COLUMNS)
 
+# The VIPS / GMMVI planar robot (envs/planar_vips.py): 10 unit links, tip likelihood of standard
+# deviation 0.01, against its exact posterior (α = 1; stored reference samples). `method` is the
+# plain method with the settings of the analytic results: σ-scaling kept, under which the I-projection
+# aims at q̃^(1/(α s)), s = std(r) of the batch, so that with α = 1 a policy of any tip spread is a
+# fixed point (the reward's standard deviation scales with it). `unscale` uses the reward's own scale
+# (s·f ≈ r) from the start; `anneal` adds the reward temperature T falling geometrically from T0 to 1
+# over the first 60 % of the run (TrainConfig.reward_temperature), so the policy follows
+# q̃^(1/T) down from a target that is wide at the box's scale.
+_VIPS_COLUMNS = ("near_goal_share", "goals_covered", "tip_distance_median", "mmd2", "mmd2_ref_ref")
+_VIPS_CONFIG = dict(_COMMON, pretrain_steps=500)
+_VIPS_ANNEAL = Variant("anneal", config=dict(unscale=True, reward_temperature=(1e5, 0.0, 3000.0)))
+_VIPS = Experiment(
+    "planar_vips, 10 unit links, four goals: rq-spline 8 layers / 16 bins, α = 1, I = 12, β = 1 after "
+    "500 epochs, 5,000 epochs (10 M evaluations at batch 2,000)",
+    "planar_vips", ">= 90 % of samples within 0.05 of a goal, every goal >= 1/8, MMD² within 2x ref-vs-ref",
+    target_kwargs=dict(n_links=10, goals="four"), flow=dict(_SPLINE, **_BIG), config=_VIPS_CONFIG,
+    hyper=dict(alpha_start=1.0, alpha_end=1.0, decay_epochs=500.0, beta=1.0),
+    variants=(Variant("method"), Variant("unscale", config=dict(unscale=True)), _VIPS_ANNEAL,
+              _with(_VIPS_ANNEAL, "anneal_beta0", hyper=dict(beta=0.0))),
+    epochs=5000, columns=_VIPS_COLUMNS)
+
 EXPERIMENTS: dict[str, Experiment] = {
     "gmm": Experiment(
         "gmm, rq-spline flow, α 0.9 -> 0.5 over 4,000 epochs, I = 12, σ-scaling undone, then β = 5",
@@ -199,6 +220,10 @@ EXPERIMENTS: dict[str, Experiment] = {
                              _PLANAR_BETA0, _with(_PLANAR_BETA0, "beta0_lrdecay", config=_LR_DECAY)),
         columns=_PLANAR_COLUMNS + ("branch_share_pos",)),
     "planar7": _PLANAR7,
+    "planar_vips": _VIPS,
+    "planar_vips_one": dataclasses.replace(
+        _VIPS, description=_VIPS.description.replace("four goals", "one goal (7, 0)"),
+        target_kwargs=dict(n_links=10, goals="one")),
     "planar7_noprior": dataclasses.replace(
         _PLANAR7,
         description="planar, 7 links without the prior (the informative 7-D case: the exact target's rate "
@@ -340,6 +365,9 @@ def build_program(exp: Experiment, variant: Variant, *, batch: int, seeds: Seque
     if settings.get("flow_lr_decay") is not None:
         start, length, factor = settings["flow_lr_decay"]
         settings["flow_lr_decay"] = (float(round(start * time_scale)), max(1.0, float(round(length * time_scale))), factor)
+    if settings.get("reward_temperature") is not None:
+        t0, start, length = settings["reward_temperature"]
+        settings["reward_temperature"] = (t0, float(round(start * time_scale)), max(1.0, float(round(length * time_scale))))
     if variant.split_batch:
         settings.update(batch_size=max(1, batch // settings["inner_iters"]), loss_batch_size=batch)
     config = TrainConfig(**settings)

@@ -76,7 +76,7 @@ class RunConfig:
     """One training run. Field docs are the flag help texts (``metadata['help']``)."""
 
     # target
-    target: str = _f("gmm", "target name: gmm, sparse_gmm, gmm40, planar, grasp3, grasp7")
+    target: str = _f("gmm", "target name: gmm, sparse_gmm, gmm40, planar, planar_vips, grasp3, grasp7")
     target_kwargs: Any = _f((), "target factory arguments as key=value pairs, e.g. n_links=7,prior=True",
                             "kwargs")
     box_low: Any = _f(None, "lower corner of the flow's box, one value per dimension (default: the target's)",
@@ -102,6 +102,8 @@ class RunConfig:
                                 "M-projection then aims at the I-projection's tempered target)")
     flow_lr_decay: Any = _f(None, "start,length,factor: the flow's learning rate falls exponentially to "
                             "flow_lr*factor between epochs start and start+length (default: constant)", "floats")
+    reward_temperature: Any = _f(None, "T0,start,length: the reward temperature of the loss falls geometrically "
+                                 "from T0 to 1 between epochs start and start+length (default: 1)", "floats")
     pretrain_steps: int = _f(500, "maximum-likelihood steps fitting the flow to the uniform on the box (0: none)")
     # traced hyperparameters (Hyper)
     alpha_start: float = _f(0.9, "entropy weight at epoch 0")
@@ -174,7 +176,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     """
     from envs import TARGET_NAMES
     from flowps_jax.flows import FLOW_KINDS
-    from flowps_jax.train import check_flow_lr_decay, check_hyper
+    from flowps_jax.train import check_flow_lr_decay, check_hyper, check_reward_temperature
 
     if cfg.target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {cfg.target!r}; choose one of {', '.join(TARGET_NAMES)}")
@@ -206,6 +208,11 @@ def validate(cfg: RunConfig) -> RunConfig:
     except ValueError:
         raise ConfigError("--flow_lr_decay must be start,length,factor with start >= 0, length > 0 and "
                           f"factor in (0, 1], got {cfg.flow_lr_decay!r}") from None
+    try:
+        temperature = check_reward_temperature(cfg.reward_temperature)
+    except ValueError:
+        raise ConfigError("--reward_temperature must be T0,start,length with T0 >= 1, start >= 0 and "
+                          f"length > 0, got {cfg.reward_temperature!r}") from None
     if (cfg.box_low is None) != (cfg.box_high is None):
         raise ConfigError("--box_low and --box_high must be given together")
     box = {}
@@ -218,7 +225,7 @@ def validate(cfg: RunConfig) -> RunConfig:
             raise ConfigError(f"the box needs finite box_low < box_high in every dimension, got {low} and {high}")
         box = dict(box_low=low, box_high=high)
     return dataclasses.replace(cfg, target_kwargs=_kwargs(cfg.target_kwargs), surrogate_hidden=tuple(
-        int(h) for h in hidden), flow_lr_decay=decay, **box)
+        int(h) for h in hidden), flow_lr_decay=decay, reward_temperature=temperature, **box)
 
 
 def saved_identity(saved: Mapping[str, Any]) -> dict:
@@ -242,7 +249,7 @@ def from_dict(d: Mapping[str, Any]) -> RunConfig:
     d = dict(d)
     if "surrogate_hidden" in d:
         d["surrogate_hidden"] = tuple(d["surrogate_hidden"])
-    for k in ("box_low", "box_high", "flow_lr_decay"):
+    for k in ("box_low", "box_high", "flow_lr_decay", "reward_temperature"):
         if d.get(k) is not None:
             d[k] = tuple(d[k])
     return validate(RunConfig(**d))
@@ -345,7 +352,7 @@ def train_config(cfg: RunConfig, **overrides):
     kw = dict(batch_size=cfg.batch, inner_iters=cfg.inner_iters, fresh_inner_samples=cfg.fresh_inner_samples,
               buffer_size=cfg.buffer_size, surrogate_hidden=tuple(cfg.surrogate_hidden), unscale=cfg.unscale,
               pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights,
-              flow_lr_decay=cfg.flow_lr_decay)
+              flow_lr_decay=cfg.flow_lr_decay, reward_temperature=cfg.reward_temperature)
     kw.update(overrides)
     return TrainConfig(**kw)
 

@@ -79,6 +79,7 @@ from flowps_jax import sweep as sweep_lib
 __all__ = ["sweep", "export_config", "parse_grid", "preset_config", "write_table", "main"]
 
 TABLE_KEYS = ("coverage", "coverage_of_hits", "precision", "emc", "mmd2", "forward_kl", "success_rate",
+              "near_goal_share", "goals_covered", "tip_distance_median", "mmd2_ref_ref",
               "branch_share", "num_yaw_modes", "top_k_retry_success", "top_k_all_retries", "mean_lift",
               "reward_mean", "entropy", "surrogate_mse", "buffer_fill")
 

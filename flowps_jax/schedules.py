@@ -9,6 +9,11 @@ and the M-projection weight is switched on once α has stopped falling:
 
     β(t) = 0  if t < E_dec,   β  otherwise.
 
+The reward temperature (a project option, ``TrainConfig.reward_temperature``) falls
+geometrically from T_0 to 1 between epochs E_0 and E_0 + E_T:
+
+    T(t) = T_0 ^ (1 − clip((t − E_0) / E_T, 0, 1)).
+
 All arguments may be traced (``jax.vmap`` over a grid of schedules works); ``t`` is
 the epoch index, counted from 0. ``E_dec = 0`` means no decay: α(t) = α_end and
 β(t) = β from the first epoch.
@@ -19,7 +24,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-__all__ = ["alpha_schedule", "beta_schedule"]
+__all__ = ["alpha_schedule", "beta_schedule", "temperature_schedule"]
 
 
 def alpha_schedule(
@@ -53,3 +58,15 @@ def beta_schedule(epoch: ArrayLike, beta: ArrayLike, decay_epochs: ArrayLike) ->
     t = jnp.asarray(epoch, jnp.float32)
     e_dec = jnp.asarray(decay_epochs, jnp.float32)
     return jnp.where(t < e_dec, 0.0, jnp.asarray(beta, jnp.float32))
+
+
+def temperature_schedule(epoch: ArrayLike, start_temperature: ArrayLike, start: ArrayLike,
+                         length: ArrayLike) -> jnp.ndarray:
+    """Reward temperature T(t) = T_0^(1 − clip((t − E_0) / E_T, 0, 1)): T_0 until E_0, 1 from E_0 + E_T.
+
+    A geometric fall spends equal epochs on every decade of T, where a linear one would
+    spend almost all of them near T_0.  Returns a float32 scalar.
+    """
+    t = jnp.asarray(epoch, jnp.float32)
+    frac = jnp.clip((t - jnp.asarray(start, jnp.float32)) / jnp.asarray(length, jnp.float32), 0.0, 1.0)
+    return jnp.asarray(start_temperature, jnp.float32) ** (1.0 - frac)

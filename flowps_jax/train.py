@@ -44,7 +44,7 @@ from jax.typing import ArrayLike
 from flowps_jax.buffer import PC_MAX, BufferState, make_buffer, pc_from_radius, radius_from_pc
 from flowps_jax.losses import policy_loss
 from flowps_jax.pretrain import pretrain_uniform
-from flowps_jax.schedules import alpha_schedule, beta_schedule
+from flowps_jax.schedules import alpha_schedule, beta_schedule, temperature_schedule
 from flowps_jax.surrogate import ACTIVATIONS, make_surrogate, scale_rewards
 
 __all__ = [
@@ -53,6 +53,7 @@ __all__ = [
     "HYPER_RULES",
     "check_hyper",
     "check_flow_lr_decay",
+    "check_reward_temperature",
     "TrainConfig",
     "TrainState",
     "Trainer",
@@ -198,6 +199,22 @@ def check_flow_lr_decay(value: Any) -> Optional[tuple]:
     return tuple(float(v) for v in decay)
 
 
+def check_reward_temperature(value: Any) -> Optional[tuple]:
+    """``TrainConfig.reward_temperature`` as a tuple of floats (None stays None).
+
+    Raises ValueError unless it is (T_0 >= 1, start >= 0, length > 0).
+    """
+    if value is None:
+        return None
+    temp = tuple(value) if isinstance(value, (tuple, list)) else ()
+    ok = len(temp) == 3 and all(isinstance(v, (int, float, np.integer, np.floating))
+                                and not isinstance(v, bool) and np.isfinite(v) for v in temp)
+    if not (ok and temp[0] >= 1 and temp[1] >= 0 and temp[2] > 0):
+        raise ValueError("TrainConfig.reward_temperature must be (T0 >= 1, start >= 0, length > 0) "
+                         f"or None, got {value!r}")
+    return tuple(float(v) for v in temp)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Static settings of a run (Python values; changing one recompiles).
@@ -226,6 +243,12 @@ class TrainConfig:
       flow_lr · factor^clip((t − start) / length, 0, 1), an exponential decay to
       flow_lr · factor between epochs start and start + length (project option; a
       smaller final step lowers the stochastic spread of θ around the fit).
+    reward_temperature: None (T = 1) or (T0, start, length): the loss uses c·f / T(t)
+      and the importance weights r / (T(t)·τ), with T(t) = T0^(1 − clip((t − start) /
+      length, 0, 1)) falling geometrically from T0 to 1 (project option).  For fixed α
+      the I-projection then aims at q̃^(1/(α T)) (with ``unscale``; without it the
+      σ-scaling multiplies T by s).  Unlike a larger α it also heats the M-projection's
+      weights, so both terms aim at the same heated target while T > 1.
     """
 
     batch_size: int = 2000
@@ -249,6 +272,7 @@ class TrainConfig:
     exact_reward_gradient: bool = False
     tempered_weights: bool = False
     flow_lr_decay: Optional[tuple] = None
+    reward_temperature: Optional[tuple] = None
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -282,6 +306,7 @@ class TrainConfig:
         if self.flow_grad_clip is not None and not self.flow_grad_clip > 0:
             raise ValueError(f"TrainConfig.flow_grad_clip must be > 0 or None, got {self.flow_grad_clip!r}")
         object.__setattr__(self, "flow_lr_decay", check_flow_lr_decay(self.flow_lr_decay))
+        object.__setattr__(self, "reward_temperature", check_reward_temperature(self.reward_temperature))
 
 
 @flax.struct.dataclass
@@ -387,6 +412,12 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         frac = jnp.clip((jnp.asarray(epoch_index, jnp.float32) - start) / length, 0.0, 1.0)
         return jnp.float32(factor) ** frac
 
+    def reward_temperature(epoch_index):
+        """T(t) of ``config.reward_temperature`` (1 without it)."""
+        if config.reward_temperature is None:
+            return jnp.float32(1.0)
+        return temperature_schedule(epoch_index, *config.reward_temperature)
+
     def evaluate_batch(x):
         """Rewards of a batch of policy samples: (x_safe, r_clean, ok, n_bad)."""
         x = jax.lax.stop_gradient(x)
@@ -476,9 +507,10 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         new_buffer = buffer.add(state.buffer, fit["x"], fit["r"], radius_from_pc(hyper.p_c), fit["ok"])
 
         sur_params = jax.lax.stop_gradient(fit["sur_params"])
-        loss_scale = fit["scale"] if config.unscale else jnp.float32(1.0)
+        temperature = reward_temperature(state.epoch)
+        loss_scale = (fit["scale"] if config.unscale else jnp.float32(1.0)) / temperature
         if config.exact_reward_gradient:
-            reward_fn = target.reward
+            reward_fn = lambda x: target.reward(x) / temperature
         else:
             reward_fn = lambda x: loss_scale * surrogate.apply(sur_params, x)
 
@@ -487,7 +519,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
                 params, k_loss, flow=flow, reward_fn=reward_fn, num_samples=n_loss,
                 alpha=alpha, beta=beta, buffer_x=new_buffer.x, buffer_r=new_buffer.r,
                 buffer_valid=new_buffer.valid,
-                weight_temperature=alpha if config.tempered_weights else 1.0)
+                weight_temperature=temperature * (alpha if config.tempered_weights else 1.0))
 
         (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.flow_params)
         grad_norm = _global_norm(grads)
@@ -519,6 +551,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             entropy=parts.entropy,
             grad_norm=grad_norm,
             flow_lr=lr,
+            temperature=temperature,
             nonfinite_count=fit["n_bad"],
             update_skipped=skip.astype(jnp.int32),
         )

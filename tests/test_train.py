@@ -10,7 +10,7 @@ import pytest
 import envs
 from flowps_jax.buffer import pc_from_radius
 from flowps_jax.flows import make_flow
-from flowps_jax.schedules import alpha_schedule, beta_schedule
+from flowps_jax.schedules import alpha_schedule, beta_schedule, temperature_schedule
 from flowps_jax.surrogate import make_surrogate, scale_rewards
 from flowps_jax.train import (
     Hyper,
@@ -196,6 +196,37 @@ def test_flow_lr_decay_follows_its_closed_form(gmm_run):
     np.testing.assert_allclose(np.asarray(m_ref["flow_lr"]), 1e-2, rtol=1e-7)
     for a, b in zip(jax.tree.leaves(s_flat.flow_params), jax.tree.leaves(s_ref.flow_params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_reward_temperature_schedule_and_equivalence_with_alpha(gmm_run):
+    """T(t) = T0^(1 − clip((t − start)/length, 0, 1)); in the I-projection r / T is α·T up to scale.
+
+    With the exact reward gradient and β = 0 the loss α log p − r / T is (α T log p − r) / T,
+    and Adam does not see the factor 1 / T, so the run with T = 4 follows the run with α
+    four times larger (to Adam's ε); with T falling the runs part.
+    """
+    t = jnp.arange(0.0, 12.0)
+    got = jax.jit(jax.vmap(temperature_schedule, (0, None, None, None)))(t, 100.0, 2.0, 8.0)
+    np.testing.assert_allclose(got, 100.0 ** (1.0 - np.clip((np.arange(12) - 2.0) / 8.0, 0.0, 1.0)), rtol=1e-5)
+    for bad in ((0.5, 0.0, 10.0), (10.0, -1.0, 10.0), (10.0, 0.0, 0.0), (10.0, 0.0), 3.0, (1, 2, float("inf"))):
+        with pytest.raises(ValueError, match="reward_temperature"):
+            TrainConfig(reward_temperature=bad)
+    target = gmm_run[0]
+    exact = dataclasses.replace(_CFG, exact_reward_gradient=True)
+    hot = make_trainer(_small_flow(target), target, dataclasses.replace(exact, reward_temperature=(4.0, 100.0, 10.0)))
+    plain = make_trainer(_small_flow(target), target, exact)
+    base = dict(_HYPER, beta=0.0, decay_epochs=0.0, alpha_start=0.5, alpha_end=0.5)
+    state = gmm_run[3](jax.random.key(5), default_hyper(**base))
+    s_hot, m_hot = jax.jit(hot.run_chunk, static_argnums=1)(state, 3)
+    s_ref, _ = jax.jit(plain.run_chunk, static_argnums=1)(state.replace(hyper=default_hyper(**dict(
+        base, alpha_start=2.0, alpha_end=2.0))), 3)
+    np.testing.assert_allclose(np.asarray(m_hot["temperature"]), 4.0, rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(s_hot.flow_params), jax.tree.leaves(s_ref.flow_params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=5e-5)  # Adam eps, round-off
+    s_plain, m_plain = jax.jit(plain.run_chunk, static_argnums=1)(state, 3)  # the same program as s_ref
+    np.testing.assert_allclose(np.asarray(m_plain["temperature"]), 1.0)
+    assert max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(
+        jax.tree.leaves(s_hot.flow_params), jax.tree.leaves(s_plain.flow_params))) > 1e-3
 
 
 def test_short_gmm_run_beats_the_uniform_policy(gmm_run):
