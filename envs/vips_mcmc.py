@@ -37,7 +37,12 @@ with every move on and proposals frozen.  Statistics (per chain and half): per-g
 indicators, x_1, |x_1|, the nearest-goal tip distance, the mean bend of joints 2..n, the
 log-density and the share of steps outside the target's box; convergence by split-R-hat
 (``envs.mcmc_reference.split_rhat``), per-goal shares by halves and by four groups of chains.
-The reference samples are the chains' final states.
+The reference samples are chain states recorded every ``record_every`` sweeps of the last
+records (spaced so that a chain's successive records are far apart in the slow statistics).
+The one-goal posterior is the four-goal posterior's component at (7, 0) (the goals' likelihoods do
+not overlap: e^-1e5), so its reference is the four-goal chains' states nearest (7, 0): with one goal
+the rotations are always rejected, and the chains would not move between the solution islands of
+different |x_1| that the rotations connect (measured: split-R-hat of |x_1| 4.2 with one goal).
 
 Usage: ``python -m envs.vips_mcmc --goals four --n_links 10 --out benchmarks/...npz``
 (benchmarks/planar_vips.md).
@@ -199,8 +204,8 @@ def _adapt_phase(key, carry, goals, chol, steps, gain0, decay, symmetric):
 _STATS = ("x1", "abs_x1", "tip_distance", "mean_bend", "log_density", "outside_box")
 
 
-@functools.partial(jax.jit, static_argnums=(1, 2, 3, 4, 5, 6))
-def _run(key, n, goals_name, chains, warmup, steps, proposals):
+@functools.partial(jax.jit, static_argnums=(1, 2, 3, 4, 5, 6, 7))
+def _run(key, n, goals_name, chains, warmup, steps, proposals, record_every):
     goals = jnp.asarray(V.vips_goals(goals_name), jnp.float32)
     num_goals = goals.shape[0]
     half_box = jnp.asarray(V.VIPS_BOX_SIGMAS * V.vips_prior_std(n), jnp.float32)
@@ -230,25 +235,38 @@ def _run(key, n, goals_name, chains, warmup, steps, proposals):
         sums = sums.at[:, :, h].add(jnp.stack([vals, vals**2], 0))
         return (carry, sums, acc_sum + acc), dist
 
+    def segment(state, inp):
+        state, dist = jax.lax.scan(body, state, inp)
+        return state, (state[0][0], dist[-1])
+
     nstat = num_goals + len(_STATS)
     init = (carry, jnp.zeros((2, chains, 2, nstat)), jnp.zeros((chains, 5)))
-    (carry, sums, acc_sum), dist = jax.lax.scan(
-        body, init, (jnp.arange(steps), jax.random.split(k3, steps)))
-    dist_q = jnp.quantile(dist[::max(steps // 200, 1)].ravel(), jnp.array([0.5, 0.9, 0.99, 0.999]))
-    return carry[0], sums, acc_sum / steps, usable, dist_q
+    shape = (steps // record_every, record_every)
+    (carry, sums, acc_sum), (records, dist) = jax.lax.scan(
+        segment, init, (jnp.arange(steps).reshape(shape), jax.random.split(k3, steps).reshape(shape)))
+    dist_q = jnp.quantile(dist.ravel(), jnp.array([0.5, 0.9, 0.99, 0.999]))
+    return records, sums, acc_sum / steps, usable, dist_q
 
 
 def run_chains(key, *, n_links: int = 10, goals: str = "four", chains: int = 5000,
-               warmup: int = 2000, steps: int = 10000, proposals: int = 1 << 18):
-    """Runs the sampler (module docstring); returns (final states (C, n) float32, summary dict)."""
+               warmup: int = 2000, steps: int = 10000, proposals: int = 1 << 18,
+               record_every: int | None = None):
+    """Runs the sampler (module docstring); returns (states (R, C, n) float32, summary dict).
+
+    The states are every chain's state after each ``record_every`` sampling sweeps (R = steps /
+    record_every; default: the final states only, R = 1).
+    """
+    record_every = steps if record_every is None else int(record_every)
     V.vips_goals(goals)
     if n_links < 3:
         raise ValueError(f"n_links must be >= 3 for the two-link chart, got {n_links}")
     if chains < 8 or warmup < 4 or steps < 4 or steps % 2:
         raise ValueError(f"need chains >= 8, warmup >= 4 and an even steps >= 4, got "
                          f"{chains}, {warmup}, {steps}")
+    if record_every < 1 or steps % record_every:
+        raise ValueError(f"record_every ({record_every}) must divide steps ({steps})")
     x, sums, acc, usable, dist_q = _run(key, int(n_links), goals, int(chains), int(warmup),
-                                        int(steps), int(proposals))
+                                        int(steps), int(proposals), record_every)
     if int(usable) < chains:
         raise ValueError(f"only {int(usable)} of {proposals} start proposals reach a goal; "
                          f"raise proposals above {chains}")
@@ -293,12 +311,26 @@ def main(argv=None) -> None:
     p.add_argument("--chains", type=int, default=5000)
     p.add_argument("--warmup", type=int, default=2000)
     p.add_argument("--steps", type=int, default=10000)
+    p.add_argument("--record_every", type=int, default=None,
+                   help="keep every chain's state after each this many sweeps (default: the final ones)")
+    p.add_argument("--last", type=int, default=1, help="store the states of the last this many records")
+    p.add_argument("--keep", type=int, default=None, help="store this many of them, drawn without replacement")
+    p.add_argument("--only_goal", type=int, default=None,
+                   help="store only states nearest this goal (the posterior of that goal alone)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="write the final states here (.npz, key 'x')")
+    p.add_argument("--out", default=None, help="write the stored states here (.npz, key 'x')")
     args = p.parse_args(argv)
     t0 = time.time()
-    x, summary = run_chains(jax.random.key(args.seed), n_links=args.n_links, goals=args.goals,
-                            chains=args.chains, warmup=args.warmup, steps=args.steps)
+    records, summary = run_chains(jax.random.key(args.seed), n_links=args.n_links, goals=args.goals,
+                                  chains=args.chains, warmup=args.warmup, steps=args.steps,
+                                  record_every=args.record_every)
+    x = records[-args.last:].reshape(-1, args.n_links)
+    if args.only_goal is not None:
+        goal_arr = jnp.asarray(V.vips_goals(args.goals), jnp.float32)
+        x = x[np.asarray(V.vips_nearest_goal(jnp.asarray(x), goal_arr)[0]) == args.only_goal]
+    if args.keep is not None and args.keep < len(x):
+        x = x[np.random.default_rng(args.seed).permutation(len(x))[:args.keep]]
+    summary["stored"] = int(len(x))
     summary.update(n_links=args.n_links, goals=args.goals, seed=args.seed, warmup=args.warmup,
                    wall_s=round(time.time() - t0, 1), device=str(jax.devices()[0]))
     print(json.dumps(summary, indent=1))

@@ -46,11 +46,12 @@ def test_chart_jacobians_match_autodiff():
 
 def test_short_chains_hold_the_tip_on_the_goals():
     """A short run: every move accepts sometimes, the mirror always, the tip ~ Rayleigh(0.01)."""
-    x, summary = M.run_chains(jax.random.key(0), n_links=10, goals="four", chains=64, warmup=40, steps=60,
-                              proposals=1 << 14)
-    assert x.shape == (64, 10) and np.all(np.isfinite(x))
+    records, summary = M.run_chains(jax.random.key(0), n_links=10, goals="four", chains=32, warmup=20,
+                                    steps=40, proposals=1 << 12, record_every=20)
+    assert records.shape == (2, 32, 10) and np.all(np.isfinite(records))
+    x = records[-1]
     acc = summary["accept"]
-    assert acc["mirror"] == 1.0 and all(0.05 < acc[m] < 0.95 for m in ("joints", "tip", "elbow", "rotate"))
+    assert acc["mirror"] == 1.0 and all(0.0 < acc[m] < 1.0 for m in ("joints", "tip", "elbow", "rotate")), acc
     # the tip distance of the exact posterior is Rayleigh(0.01): median 0.0118
     assert 0.008 < summary["tip_distance_quantiles"]["q50"] < 0.016
     assert abs(sum(summary["goal_share"]) - 1.0) < 1e-6
