@@ -186,6 +186,8 @@ def make_planar_vips(*, n_links: int = 10, goals: str = "four") -> Target:
     info = {
         "n_links": n_links,
         "goals": np.asarray(goal_arr, np.float32),
+        "goal": np.asarray(goal_arr[0], np.float32),  # for the posture figures, which mark one goal
+        "link_length": 1.0,
         "goal_std": VIPS_GOAL_STD,
         "prior_std": vips_prior_std(n_links).astype(np.float32),
         "near_radius": VIPS_NEAR_RADIUS,
