@@ -1,9 +1,9 @@
 """Target registry: ``make_target(name, **kwargs) -> Target`` (docs/ARCHITECTURE.md).
 
-Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py), the contextual gmm_rot
-(envs/contextual.py: a ``ContextualTarget``, rewards r(x, c)) and grasp3, grasp7 and the
-contextual grasp7_pose (the brick's pose on the tray; envs/grasp.py, imported only when asked
-for, so the analytic targets never load MuJoCo).  A user's own
+Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py), planar_vips (envs/planar_vips.py),
+the contextual gmm_rot (envs/contextual.py: a ``ContextualTarget``, rewards r(x, c)) and
+grasp3, grasp7 and the contextual grasp7_pose (the brick's pose on the tray; envs/grasp.py,
+imported only when asked for, so the analytic targets never load MuJoCo).  A user's own
 reward becomes a target with ``target_from_reward(fn, low, high, host=...)``
 (envs/custom.py), or ``make_target(fn, low=..., high=...)``.
 """
@@ -14,6 +14,7 @@ import inspect
 
 from envs.contextual import ContextualTarget, is_contextual, make_gmm_rot
 from envs.custom import target_from_reward
+from envs.planar_vips import make_planar_vips
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
 __all__ = ["Target", "ContextualTarget", "TARGET_NAMES", "GRASP_TARGET_NAMES", "CONTEXTUAL_TARGET_NAMES",
@@ -23,13 +24,14 @@ __all__ = ["Target", "ContextualTarget", "TARGET_NAMES", "GRASP_TARGET_NAMES", "
 GRASP_TARGET_NAMES = ("grasp3", "grasp7")
 # Targets with a context: make_target returns a ContextualTarget (rewards r(x, c)).
 CONTEXTUAL_TARGET_NAMES = ("gmm_rot", "grasp7_pose")
-TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar", "gmm_rot") + GRASP_TARGET_NAMES + ("grasp7_pose",)
+TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar", "planar_vips", "gmm_rot") + GRASP_TARGET_NAMES + ("grasp7_pose",)
 
 _ANALYTIC = {
     "gmm": make_gmm,
     "sparse_gmm": make_sparse_gmm,
     "gmm40": make_gmm40,
     "planar": make_planar,
+    "planar_vips": make_planar_vips,
     "gmm_rot": make_gmm_rot,
 }
 
