@@ -161,7 +161,8 @@ def make_rollout(config: GraspConfig = GraspConfig()) -> GraspRollout:
         lift = jnp.where(finite_state, qpos[:, 10] - brick_z0, 0.0)
         nonfinite = ~(finite_state & finite_in)
         success = (lift >= config.success_lift) & left & right & ~pen & ~nonfinite
-        reward = gm.grasp_reward(x_safe[:, :3], success, config, xp=jnp)
+        reward = gm.grasp_reward(x_safe, success, config, xp=jnp, start_penetration=pen,
+                                contact_left=left, contact_right=right, lift=lift)
         info = {"lift": lift, "contact_left": left, "contact_right": right,
                 "start_penetration": pen, "nonfinite": nonfinite,
                 "brick_pos": jnp.where(finite_state[:, None], qpos[:, 8:11], 0.0)}

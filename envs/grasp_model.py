@@ -118,7 +118,14 @@ class GraspConfig:
       their distance is below this (m).  penetration_tol: a start pose penetrates when a
       hand geom is deeper than this in the brick or the floor (m).
       settle_time: time the brick settles on the floor before the attempts (s, plain MuJoCo).
-    Reward (thesis §5.3): r = log(success_high or success_low) + log N(|mu_g - mu_t|; l, v).
+    Reward (thesis §5.3): r = log(success_high or success_low) + log N(|mu_g - mu_t|; l, v),
+      plus optional shaping terms from what the simulator knows (all 0 by default, the
+      thesis's reward; ``grasp_reward`` has the formula; nats, each >= 0):
+      reward_tilt: kappa of the hand-orientation term kappa (cos(roll) cos(pitch) - 1), the
+        cosine of the angle between the fingers' axis and the brick's down axis (world -z).
+      reward_penetration: subtracted from an attempt whose start pose penetrates.
+      reward_contact: added per finger touching the brick at the end.
+      reward_lift: added at full rise, reward_lift * clip(lift / success_lift, 0, 1).
     grasp3 (METHOD §5): the fixed pz, roll, pitch and gap.
     impl: MJX backend ("jax").
     matmul_precision: jax.default_matmul_precision of the MJX rollout ("highest": true float32
@@ -155,6 +162,10 @@ class GraspConfig:
     success_low: float = 0.01
     reward_l: float = 0.0
     reward_v: float = 0.0025
+    reward_tilt: float = 0.0
+    reward_penetration: float = 0.0
+    reward_contact: float = 0.0
+    reward_lift: float = 0.0
     grasp3_pz: float = 0.009
     grasp3_roll: float = 0.0
     grasp3_pitch: float = 0.0
@@ -174,6 +185,11 @@ class GraspConfig:
                      "success_high", "success_low", "reward_v", "contact_dampratio",
                      "pad_friction", "floor_friction"):
             positive(name)
+        for name in ("reward_tilt", "reward_penetration", "reward_contact", "reward_lift"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
+                                               and value >= 0):
+                raise ValueError(f"GraspConfig.{name} must be a finite number >= 0, got {value!r}")
         if not (isinstance(self.hold_time, (int, float)) and self.hold_time >= 0):
             raise ValueError(f"GraspConfig.hold_time must be >= 0, got {self.hold_time!r}")
         if self.contact_timeconst < 0:
@@ -423,24 +439,52 @@ def mount_pose(x, xp=np):
 PARKED_POSE = np.array([0.6, 0.0, 0.3, 0.0, 0.0, 0.0], np.float64)
 
 
-def grasp_reward(position, success, config: GraspConfig, xp=np):
-    """r = s + r_l (thesis §5.3).
+def grasp_reward(action, success, config: GraspConfig, xp=np, *, start_penetration=None,
+                 contact_left=None, contact_right=None, lift=None):
+    """r = s + r_l (thesis §5.3) + the optional shaping terms of ``config``.
 
     s = log(success_high) if success else log(success_low);
     r_l = log N(d; l, v) = -(d - l)^2 / (2 v) - log(2 pi v) / 2, d = |mu_g - mu_t|, mu_g the
-    TCP (action's position), mu_t the brick's rest centre ``BRICK_CENTRE``.
+    TCP (the action's position), mu_t the brick's rest centre ``BRICK_CENTRE``;
+    shaping (each weight a ``GraspConfig`` field, 0 by default):
+      + reward_tilt * (cos(roll) cos(pitch) - 1): cos(roll) cos(pitch) is the cosine of the angle
+        between the fingers' axis R (0, 0, -1) and world -z, the brick's down axis at rest
+        (R = Rz(yaw) Ry(pitch) Rx(roll); yaw turns about that axis and does not enter);
+      - reward_penetration * start_penetration;
+      + reward_contact * (contact_left + contact_right) (fingers touching the brick at the end);
+      + reward_lift * clip(lift / success_lift, 0, 1) (the brick's rise).
+    Every term is largest on a success, so the reward's best attempts are still the successes.
 
     Args:
-      position: (N, 3) TCP.  success: (N,) bool.
+      action: (N, 7) guarded actions (N, 3 suffice when no orientation term is on).
+      success: (N,) bool.  start_penetration, contact_left, contact_right: (N,) bool;
+      lift: (N,) rise (m). Needed only when the weight that uses them is on.
     Returns:
-      (N,) reward.
+      (N,) reward in the dtype of ``action``.
     """
+    position = action[:, :3]
     centre = xp.asarray(BRICK_CENTRE, position.dtype)
     dist = xp.sqrt(xp.sum((position - centre) ** 2, axis=-1))
     s = xp.where(success, math.log(config.success_high), math.log(config.success_low))
-    r_l = -(dist - config.reward_l) ** 2 / (2 * config.reward_v) \
+    r = s - (dist - config.reward_l) ** 2 / (2 * config.reward_v) \
         - 0.5 * math.log(2 * math.pi * config.reward_v)
-    return (s + r_l).astype(position.dtype)
+    outcome = {"reward_penetration": (start_penetration,), "reward_contact": (contact_left, contact_right),
+               "reward_lift": (lift,)}
+    for name, parts in outcome.items():
+        if getattr(config, name) and any(p is None for p in parts):
+            raise ValueError(f"GraspConfig.{name} = {getattr(config, name)} needs the attempt's outcome")
+    if config.reward_tilt:
+        if action.shape[1] < 5:
+            raise ValueError(f"GraspConfig.reward_tilt = {config.reward_tilt} needs the hand's orientation")
+        r = r + config.reward_tilt * (xp.cos(action[:, 3]) * xp.cos(action[:, 4]) - 1.0)
+    as_r = lambda v: xp.asarray(v).astype(r.dtype)  # noqa: E731
+    if config.reward_penetration:
+        r = r - config.reward_penetration * as_r(start_penetration)
+    if config.reward_contact:
+        r = r + config.reward_contact * (as_r(contact_left) + as_r(contact_right))
+    if config.reward_lift:
+        r = r + config.reward_lift * xp.clip(as_r(lift) / config.success_lift, 0.0, 1.0)
+    return r.astype(position.dtype)
 
 
 def expand_grasp3_np(x3, config: GraspConfig = GraspConfig(), xp=np):

@@ -132,7 +132,8 @@ class ReferenceRunner:
         lift = np.where(finite_state, qpos[:, 10] - models.brick_qpos[2], 0.0)
         nonfinite = ~(finite_state & finite_in)
         success = (lift >= cfg.success_lift) & left & right & ~pen & ~nonfinite
-        reward = gm.grasp_reward(x_safe[:, :3], success, cfg)
+        reward = gm.grasp_reward(x_safe, success, cfg, start_penetration=pen, contact_left=left & ~pen,
+                                contact_right=right & ~pen, lift=lift)
         info = {"lift": lift, "contact_left": left & ~pen, "contact_right": right & ~pen,
                 "start_penetration": pen, "nonfinite": nonfinite,
                 "brick_pos": np.where(finite_state[:, None], qpos[:, 8:11], 0.0)}
