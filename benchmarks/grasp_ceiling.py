@@ -59,8 +59,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from envs import grasp_model as gm  # noqa: E402
 
-__all__ = ["Proposal", "simulate", "reward_of", "tempered_success", "scaled_fixed_points",
-           "exact_shaping_success", "REWARDS", "main"]
+__all__ = ["Proposal", "simulate", "classify", "reward_of", "tempered_success", "scaled_fixed_points",
+           "exact_shaping_success", "REWARDS", "OUTCOMES", "main"]
 
 _LOW = gm.GRASP7_LOW.astype(np.float64)
 _HIGH = gm.GRASP7_HIGH.astype(np.float64)
@@ -207,6 +207,71 @@ def simulate(x: np.ndarray, config: gm.GraspConfig = gm.GraspConfig(), nthread: 
     return out
 
 
+#: Outcome classes of ``classify``, in the order of the test that decides them.
+OUTCOMES = ("start_penetration", "no_contact_at_close", "one_pad_at_close", "both_pads_not_lifted",
+            "lifted_end_test_failed", "success")
+
+
+def classify(x: np.ndarray, config: gm.GraspConfig = gm.GraspConfig(), nthread: int | None = None):
+    """Why attempts fail: one class of ``OUTCOMES`` per attempt (plain MuJoCo, every step kept).
+
+    start_penetration: the start test; no_contact_at_close / one_pad_at_close: fingers within
+    ``contact_tol`` of the brick at the end of the closing phase (t = close_time);
+    both_pads_not_lifted: both touched it there but the brick did not rise 5 cm (it slipped out
+    or was dropped); lifted_end_test_failed: it rose but a finger had left it at the end.
+    Returns (class index (N,) into OUTCOMES, the rollout's (reward, success, info)).
+    """
+    from envs.grasp_reference import ReferenceRunner, check_contacts
+
+    with ReferenceRunner(config, nthread) as runner:
+        x_safe, finite_in, pen, state0, ctrl = runner.prepare(x)
+        states, _ = runner.pool.rollout(runner.sim, runner.datas, state0, ctrl)
+        nq = runner.sim.nq
+        k_close = int(round(config.close_time / config.timestep)) - 1
+        touch = np.zeros((len(x), 2), bool)
+        for i in np.nonzero(~pen)[0]:
+            left, right, _ = check_contacts(runner.models.check, runner.check_data, states[i, k_close, 1:1 + nq],
+                                            runner.check_ids)
+            touch[i] = left < config.contact_tol, right < config.contact_tol
+        reward, success, info = runner.outcomes(x_safe, finite_in, pen, states[:, -1])
+    cls = np.where(touch.all(1), 3, np.where(touch.any(1), 2, 1))
+    cls = np.where((cls == 3) & (info["lift"] >= config.success_lift), 4, cls)
+    cls = np.where(success, 5, np.where(pen, 0, cls))
+    return cls, (reward, success, info)
+
+
+def tilt_degrees(x: np.ndarray) -> np.ndarray:
+    """Angle (degrees) between the fingers' axis R (0, 0, -1) and world -z: arccos(cos roll cos pitch)."""
+    return np.degrees(np.arccos(np.clip(np.cos(x[:, 3]) * np.cos(x[:, 4]), -1.0, 1.0)))
+
+
+def _diagnosis(workdir: str, n: int, seed: int) -> str:
+    """Markdown: the outcome classes of n policy samples, and where they lie in tilt."""
+    from experiments.sample import load_run
+
+    cfg, _, _ = load_run(workdir, simulator="mujoco")
+    config = gm.GraspConfig(**{k: v for k, v in dict(cfg.target_kwargs).items() if k != "backend"})
+    draw, _ = _policy(workdir)
+    x = np.clip(draw(n, seed), gm.GRASP7_LOW, gm.GRASP7_HIGH).astype(np.float32)
+    cls, (_, success, _) = classify(x, config)
+    lines = [f"{n} samples of {workdir} (key {seed}), plain MuJoCo: success {success.mean():.3f}", "",
+             "| outcome | share |", "|---|---|"]
+    lines += [f"| {name} | {np.mean(cls == k):.4f} |" for k, name in enumerate(OUTCOMES)]
+    tilt = tilt_degrees(x)
+    lines += ["", "| tilt of the fingers' axis from world −z | share of samples | start penetration | success |",
+              "|---|---|---|---|"]
+    edges = [0, 10, 20, 45, 90, 180.01]
+    for a, b in zip(edges[:-1], edges[1:]):
+        m = (tilt >= a) & (tilt < b)
+        lines.append(f"| {a:g}–{min(b, 180):g}° | {m.mean():.3f} | {np.mean(cls[m] == 0) if m.any() else 0:.2f} | "
+                     f"{np.mean(success[m]) if m.any() else 0:.2f} |")
+    d = np.linalg.norm(x[:, :3] - gm.BRICK_CENTRE, axis=1) * 1000
+    q = lambda v: ", ".join(f"{t:.1f}" for t in np.quantile(v, [0.05, 0.5, 0.95]))  # noqa: E731
+    lines += ["", f"TCP distance to the brick's centre (mm, 5/50/95%): {q(d)}; TCP height (mm): {q(x[:, 2] * 1000)}; "
+              f"gap (mm): {q(x[:, 6] * 1000)}; successes' tilt (deg): {q(tilt[success])}"]
+    return "\n".join(lines) + "\n"
+
+
 def reward_of(x: np.ndarray, outcome: dict, **reward_fields) -> np.ndarray:
     """r(x) (float64) of the grasp reward with ``reward_fields`` (GraspConfig fields) on simulated outcomes."""
     config = gm.GraspConfig(**reward_fields)
@@ -332,7 +397,7 @@ def _table(x, outcome, log_g, comp, temperatures, alphas) -> str:
         for t in temperatures:
             e = tempered_success(r, log_g, outcome["success"], t)
             u = tempered_success(r[uni], np.full(int(uni.sum()), _LOG_U_POS + _LOG_U_REST), outcome["success"][uni], t)
-            lines.append(f"| {name} | {t:g} | {e.success:.4f} ± {e.success and e.se:.4f} | {e.ess:.0f} | "
+            lines.append(f"| {name} | {t:g} | {e.success:.4f} ± {e.se:.4f} | {e.ess:.0f} | "
                          f"{e.reward_std:.2f} | {u.success:.4f} ± {u.se:.4f}, {u.ess:.0f} |")
     lines += ["", "σ-scaled method (unscale off): stable fixed points T = α max(std_{q_T}(r), 1)", "",
               "| reward | α | T* | success of q_T* ± se | ESS |", "|---|---|---|---|---|"]
@@ -353,6 +418,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=None, help="folder for attempts.npz and ceiling.md")
     parser.add_argument("--temperatures", default="0.25,0.5,0.75,1,1.5,2,3")
     parser.add_argument("--alphas", default="0.5,1")
+    parser.add_argument("--diagnose", type=int, default=0, help="classify this many samples of --policy first")
     parser.add_argument("--exact", type=int, default=0, help="attempts of the exact shaping-only check "
                         "(shipped shaping, T = 1 and 0.5; 0: none)")
     args = parser.parse_args(argv)
@@ -367,6 +433,7 @@ def main(argv=None) -> int:
         print(f"grasp_ceiling.py: error: --attempts must be >= 1 and temperatures, alphas positive", file=sys.stderr)
         return 2
     keys = ("success", "start_penetration", "contact_left", "contact_right", "lift")
+    text = _diagnosis(args.policy, args.diagnose, args.seed) + "\n" if args.diagnose and args.policy else ""
     if args.load:
         d = np.load(args.load)
         x, log_g, comp = d["x"], d["log_g"], d["component"]
@@ -389,7 +456,7 @@ def main(argv=None) -> int:
             f"{', policy ' + meta['policy'] if meta['policy'] else ''}), seed {meta['seed']}; "
             f"start penetration {np.mean(outcome['start_penetration']):.3f}, successes {int(np.sum(outcome['success']))}"
             f" (per component {np.bincount(comp[outcome['success']], minlength=comp.max() + 1).tolist()})\n\n")
-    text = head + _table(x, outcome, log_g, comp, temperatures, alphas)
+    text += head + _table(x, outcome, log_g, comp, temperatures, alphas)
     if args.exact:
         rng = np.random.default_rng(args.seed + 1)
         text += "\nExact check (shipped shaping, TCP drawn exactly from exp(r_l / T), the rest uniform):\n\n"

@@ -453,7 +453,8 @@ def grasp_reward(action, success, config: GraspConfig, xp=np, *, start_penetrati
       - reward_penetration * start_penetration;
       + reward_contact * (contact_left + contact_right) (fingers touching the brick at the end);
       + reward_lift * clip(lift / success_lift, 0, 1) (the brick's rise).
-    Every term is largest on a success, so the reward's best attempts are still the successes.
+    The outcome terms are largest on a success; the tilt term lies in [-2 kappa, 0], so a success
+    still outranks every failure at the same TCP while 2 kappa < log(success_high / success_low).
 
     Args:
       action: (N, 7) guarded actions (N, 3 suffice when no orientation term is on).
