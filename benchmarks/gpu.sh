@@ -12,8 +12,8 @@
 #   bash benchmarks/gpu.sh quick                     # grasp3 training, flows.py --quick, sweep.py
 #   bash benchmarks/gpu.sh train7 SECONDS            # grasp7 training (gpu_runs/grasp7b's settings)
 #   bash benchmarks/gpu.sh train3 SECONDS            # grasp3 training (current physics)
-#   bash benchmarks/gpu.sh screen7 SECONDS           # grasp7, 4 seeds: the thesis's settings, then the unscaled
-#                                                    #   loss with the shaped reward (benchmarks/grasp_ceiling.md)
+#   bash benchmarks/gpu.sh screen7 SECONDS [VARIANT] # grasp7, 4 seeds, one program: alpha (default) | shaped |
+#                                                    #   unscale (benchmarks/grasp_ceiling.md)
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
 #   bash benchmarks/gpu.sh sample NAME               # gpu_runs/NAME: top-25 x 10 re-tries + de-biased ranking
 #   bash benchmarks/gpu.sh results SECONDS [GROUPS]  # results_analytic: the "results to reach", thesis budget
@@ -22,8 +22,8 @@
 # Training (train7, train3) resumes from its work directory in gpu_runs/ (git-ignored, carried
 # back and forth as needed) when it holds a checkpoint. Environment: G3_EPOCHS, G3_DECAY
 # (quick: 400, 200; train3: 300, 150), G7_EPOCHS, G7_DECAY (1400, 400), S7_EPOCHS, S7_DECAY
-# (screen7: 60, 20; S7_SEEDS 0,1,2,3; S7_FLAGS added to both; each program gets half of SECONDS, its
-# training stops 75 s before that to leave the final yardsticks time), SIM_PRESETS
+# (screen7: 100, 40; S7_SEEDS 0,1,2,3; S7_FLAGS added to the sweep's; its training stops 100 s before SECONDS
+# to leave the final yardsticks time), SIM_PRESETS
 # (default,it4_ls4,lean,tf32), RA_FLAGS (flags added to results_analytic, e.g. --variants=tuned;
 # each group writes $OUT/ra/<group>.json as soon as it ends, so a run cut short keeps those).
 set -u
@@ -111,23 +111,28 @@ case $phase in
       --beta=1.0
     ;;
   screen7)
-    # the same seeds and schedule; the option differs in the loss (s f, METHOD §3 step 5) and the reward
-    half=$(($1 / 2))
-    for variant in thesis option; do
-      if [ $variant = thesis ]; then extra=(); else
-        extra=(--unscale "--target_kwargs=success_low=0.0001,reward_l=0.009,reward_v=2.5e-05,reward_tilt=2.0,reward_penetration=3.0")
-      fi
-      mkdir -p gpu_runs
-      echo "== screen7 $variant"
-      timeout $((half + 15)) python3 -m experiments.sweep --target=grasp7 --seeds=${S7_SEEDS:-0,1,2,3} \
-        --epochs=${S7_EPOCHS:-60} --decay_epochs=${S7_DECAY:-20} --alpha_start=1.0 --alpha_end=0.5 --beta=1.0 \
-        --pretrain_steps=1000 --chunk=10 --checkpoint_every=50 --workdir="gpu_runs/screen7_$variant" \
-        --stop_after_s=$((half - 75)) --noprogress --nofigures "${extra[@]}" ${S7_FLAGS:-} 2>&1 | grep -v -i warp \
-        | tee "$out/screen7_$variant.log" | tail -n 12
-      echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
-      cp "gpu_runs/screen7_$variant/metrics.jsonl" "$out/screen7_${variant}_metrics.jsonl" 2>/dev/null
-      cp "gpu_runs/screen7_$variant/results.json" "$out/screen7_${variant}_results.json" 2>/dev/null
-    done ;;
+    # grasp7, 4 seeds x 2,000 attempts (MJX), the thesis's schedule (alpha 1.0 -> alpha_end, beta 1, I 12), one
+    # program per variant (benchmarks/grasp_ceiling.md): alpha = the thesis's reward, alpha_end 0.5 (the thesis)
+    # against 0.125 (no sigma-scaled trap) in the same program; shaped = the shaped reward, alpha_end 0.5 vs 0.25;
+    # unscale = the shaped reward with the loss's s f (T = alpha)
+    variant=${2:-alpha}
+    shaped="--target_kwargs=success_low=0.0001,reward_l=0.009,reward_v=2.5e-05,reward_tilt=2.0,reward_penetration=3.0"
+    case $variant in
+      alpha) extra=(--grid=alpha_end=0.5,0.125) ;;
+      shaped) extra=(--grid=alpha_end=0.5,0.25 "$shaped") ;;
+      unscale) extra=(--unscale "$shaped") ;;
+      *) echo "gpu.sh: error: screen7 variant must be alpha, shaped or unscale, got $variant" >&2; exit 2 ;;
+    esac
+    mkdir -p gpu_runs
+    timeout "$1" python3 -m experiments.sweep --target=grasp7 --seeds=${S7_SEEDS:-0,1,2,3} \
+      --epochs=${S7_EPOCHS:-100} --decay_epochs=${S7_DECAY:-40} --alpha_start=1.0 --beta=1.0 \
+      --pretrain_steps=1000 --chunk=10 --checkpoint_every=50 --workdir="gpu_runs/screen7_$variant" \
+      --stop_after_s=$(($1 - 100)) --noprogress --nofigures "${extra[@]}" ${S7_FLAGS:-} 2>&1 | grep -v -i warp \
+      | tee "$out/screen7_$variant.log" | tail -n 16
+    echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
+    cp "gpu_runs/screen7_$variant/metrics.jsonl" "$out/screen7_${variant}_metrics.jsonl" 2>/dev/null
+    cp "gpu_runs/screen7_$variant/results.json" "$out/screen7_${variant}_results.json" 2>/dev/null
+    ;;
   sim)
     timeout "$1" python3 benchmarks/grasp_sim.py --presets=${SIM_PRESETS:-default,it4_ls4,lean,tf32} \
       --batches=2000 --first_only_batches=8192 --agreement=2000 --repeats=3 \

@@ -119,3 +119,35 @@ def test_cli_rejects_bad_numbers(capsys):
     assert gc.main(["--temperatures=a,b", "--load=none.npz"]) == 2
     assert "temperatures" in capsys.readouterr().err
     assert gc.main(["--alphas=-1", "--load=none.npz"]) == 2
+
+
+CASES = np.array([[0.6, 0.0, 0.009, 0.0, 0.0, 0.0, 0.005],       # success
+                  [0.6, 0.0, 0.009, 0.0, 0.0, np.pi / 2, 0.02],  # success across the long side
+                  [0.6, 0.0, 0.009, 0.0, 0.0, 0.0, 0.02],        # gap wider than the brick: no contact
+                  [0.6, 0.04, 0.009, 0.0, 0.0, 0.0, 0.005],      # right finger inside the brick
+                  [0.6, 0.0, 0.02, 0.0, np.pi, 0.0, 0.005]],     # fingers up: the palm in the floor
+                 np.float32)
+
+
+def test_simulate_and_reward_of_equal_the_full_rollout():
+    """Skipping the penetrating starts changes nothing: outcomes and shaped rewards as the rollout's."""
+    from envs.grasp_reference import ReferenceRunner
+
+    fields = dict(success_low=1e-4, reward_l=0.009, reward_v=2.5e-5, reward_tilt=2.0, reward_penetration=3.0,
+                  reward_contact=1.0, reward_lift=2.0)
+    out = gc.simulate(CASES)
+    with ReferenceRunner(gm.GraspConfig(**fields)) as runner:
+        reward, success, info = runner(CASES)
+    np.testing.assert_array_equal(out["success"], success)
+    np.testing.assert_array_equal(out["start_penetration"], [False, False, False, True, True])
+    for k in ("contact_left", "contact_right", "lift"):
+        np.testing.assert_allclose(out[k], info[k], atol=1e-9)  # parked starts: lift 0 against 2e-13
+    np.testing.assert_allclose(gc.reward_of(CASES, out, **fields), reward, atol=1e-9)
+
+
+def test_classify_hand_cases():
+    cls, (_, success, _) = gc.classify(CASES)
+    names = [gc.OUTCOMES[c] for c in cls]
+    assert names == ["success", "success", "no_contact_at_close", "start_penetration", "start_penetration"]
+    np.testing.assert_array_equal(success, [True, True, False, False, False])
+    np.testing.assert_allclose(gc.tilt_degrees(CASES), [0, 0, 0, 0, 180], atol=1e-4)
