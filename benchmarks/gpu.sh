@@ -127,7 +127,7 @@ case $phase in
     timeout "$1" python3 -m experiments.sweep --target=grasp7 --seeds=${S7_SEEDS:-0,1,2,3} \
       --epochs=${S7_EPOCHS:-100} --decay_epochs=${S7_DECAY:-40} --alpha_start=1.0 --beta=1.0 \
       --pretrain_steps=1000 --chunk=10 --checkpoint_every=50 --workdir="gpu_runs/screen7_$variant" \
-      --stop_after_s=$(($1 - 100)) --noprogress --nofigures "${extra[@]}" ${S7_FLAGS:-} 2>&1 | grep -v -i warp \
+      --stop_after_s=$(($1 - 100)) --noprogress --nofigures "${extra[@]}" ${S7_FLAGS:-} 2>&1 | grep --line-buffered -v -i warp \
       | tee "$out/screen7_$variant.log" | tail -n 16
     echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
     cp "gpu_runs/screen7_$variant/metrics.jsonl" "$out/screen7_${variant}_metrics.jsonl" 2>/dev/null
