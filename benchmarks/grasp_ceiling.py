@@ -367,9 +367,8 @@ def exact_shaping_success(rng, n: int, temperature: float, reward_l: float, rewa
 def _policy(workdir: str):
     """(sample(n, seed) -> x, log_prob(x) -> log p) of a trained policy (experiments.sample.load_run)."""
     import jax
-    import jax.numpy as jnp
 
-    from experiments.sample import load_run
+    from experiments.sample import _batched, load_run
 
     _, built, state = load_run(workdir, simulator="mujoco")
     sample = jax.jit(built.flow.sample_and_log_prob, static_argnums=2)
@@ -378,12 +377,8 @@ def _policy(workdir: str):
     def draw(n, seed):
         return np.asarray(sample(state.flow_params, jax.random.key(seed), n)[0])
 
-    def log_prob(x, batch=4096):
-        x = np.asarray(x, np.float32)
-        parts = [np.asarray(log_p(state.flow_params, jnp.asarray(np.pad(x[i:i + batch], ((0, batch - len(x[i:i + batch])),
-                                                                                           (0, 0)), mode="edge"))))
-                 [:len(x[i:i + batch])] for i in range(0, len(x), batch)]
-        return np.concatenate(parts)
+    def log_prob(x):  # fixed batches (the last padded): one compile
+        return _batched(lambda y: log_p(state.flow_params, y), np.asarray(x, np.float32), 4096)
 
     return draw, log_prob
 
