@@ -163,7 +163,9 @@ def _simulator(config: GraspConfig):
         lift = jnp.where(finite_state, qpos[:, 10] - brick_z0, 0.0)
         nonfinite = ~(finite_state & finite_in)
         success = (lift >= config.success_lift) & left & right & ~pen & ~nonfinite
-        reward = gm.grasp_reward(x_safe[:, :3], success, config, xp=jnp, centre=centre)
+        reward = gm.grasp_reward(x_safe, success, config, xp=jnp, centre=centre,
+                                 start_penetration=pen, contact_left=left, contact_right=right,
+                                 lift=lift)
         info = {"lift": lift, "contact_left": left, "contact_right": right,
                 "start_penetration": pen, "nonfinite": nonfinite,
                 "brick_pos": jnp.where(finite_state[:, None], qpos[:, 8:11], 0.0)}

@@ -150,7 +150,8 @@ class ReferenceRunner:
         if c is not None:
             c_safe, _ = gm.sanitize_contexts(np.asarray(c, np.float32))
             centre = gm.brick_rest_centre(c_safe, dtype=np.float64)
-        reward = gm.grasp_reward(x_safe[:, :3], success, cfg, centre=centre)
+        reward = gm.grasp_reward(x_safe, success, cfg, centre=centre, start_penetration=pen,
+                                 contact_left=left & ~pen, contact_right=right & ~pen, lift=lift)
         info = {"lift": lift, "contact_left": left & ~pen, "contact_right": right & ~pen,
                 "start_penetration": pen, "nonfinite": nonfinite,
                 "brick_pos": np.where(finite_state[:, None], qpos[:, 8:11], 0.0)}
