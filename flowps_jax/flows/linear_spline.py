@@ -28,11 +28,10 @@ With a N(0, 1) base and b = 10, K = 8 equal bins put the base mass into ~3 bins.
 
 from __future__ import annotations
 
-import distrax
 import jax
 import jax.numpy as jnp
 
-from flowps_jax.flows.spline_utils import clamp, select
+from flowps_jax.flows.spline_utils import ScalarSpline, clamp, select
 
 MIN_DENSITY = 1e-4
 
@@ -75,21 +74,16 @@ def _inverse(y, logits, bound):
     return jnp.where(inside, x_in, y), jnp.where(inside, -jnp.log(q_bin * k), 0.0)
 
 
-class LinearSpline(distrax.Bijector):
+class LinearSpline(ScalarSpline):
     """Scalar (event_ndims 0) piecewise-linear spline bijector.
 
     params: (..., K) bin-mass logits; bound: scalar or array broadcasting with x.
     """
 
-    def __init__(self, params: jax.Array, bound: jax.Array | float):
+    _forward = staticmethod(_forward)
+    _inverse = staticmethod(_inverse)
+
+    @staticmethod
+    def _check_params(params: jax.Array) -> None:
         if params.shape[-1] < 2:
             raise ValueError(f"need at least 2 bins, got params.shape={params.shape}")
-        super().__init__(event_ndims_in=0)
-        self._params = params
-        self._bound = jnp.asarray(bound, params.dtype)
-
-    def forward_and_log_det(self, x: jax.Array):
-        return _forward(x, self._params, self._bound)
-
-    def inverse_and_log_det(self, y: jax.Array):
-        return _inverse(y, self._params, self._bound)

@@ -31,11 +31,10 @@ identity. ``bound`` broadcasts against x (per-dimension bounds).
 
 from __future__ import annotations
 
-import distrax
 import jax
 import jax.numpy as jnp
 
-from flowps_jax.flows.spline_utils import clamp, select
+from flowps_jax.flows.spline_utils import ScalarSpline, clamp, select
 
 MIN_BIN_WIDTH = 1e-4
 MIN_DENSITY = 1e-4
@@ -106,23 +105,18 @@ def _inverse(y, params, bound):
     return jnp.where(inside, x_in, y), jnp.where(inside, -jnp.log(pdf), 0.0)
 
 
-class QuadraticSpline(distrax.Bijector):
+class QuadraticSpline(ScalarSpline):
     """Scalar (event_ndims 0) piecewise-quadratic spline bijector.
 
     params: (..., 2K+1) = (K width logits, K+1 vertex logits); bound: scalar or array
     broadcasting with x.
     """
 
-    def __init__(self, params: jax.Array, bound: jax.Array | float):
+    _forward = staticmethod(_forward)
+    _inverse = staticmethod(_inverse)
+
+    @staticmethod
+    def _check_params(params: jax.Array) -> None:
         if params.shape[-1] < 5 or params.shape[-1] % 2 != 1:
             raise ValueError(
                 f"params must have 2K+1 entries with K >= 2, got shape {params.shape}")
-        super().__init__(event_ndims_in=0)
-        self._params = params
-        self._bound = jnp.asarray(bound, params.dtype)
-
-    def forward_and_log_det(self, x: jax.Array):
-        return _forward(x, self._params, self._bound)
-
-    def inverse_and_log_det(self, y: jax.Array):
-        return _inverse(y, self._params, self._bound)
