@@ -58,11 +58,11 @@ def time_backend(backend: str, preset: str, batch: int, epochs: int, seeds: int,
     built = configs.build(_config(backend, preset, batch))
     rollout = built.target.info["rollout"]
     if nested:
-        merged_jit, rollout._jit = rollout._jit, jax.jit(rollout._batch_fn)
+        rollout.merge_vmap = False
         try:
             return time_backend(backend, preset, batch, epochs, seeds)
         finally:
-            rollout._jit = merged_jit
+            rollout.merge_vmap = True
     if seeds == 1:
         run_chunk = jax.jit(built.trainer.run_chunk, static_argnums=1)
         state = jax.jit(built.trainer.init)(jax.random.key(0), built.hyper)

@@ -37,9 +37,9 @@ def main(argv=None) -> int:
     rollout = grasp.make_rollout(grasp.GraspConfig())
     s, n = args.configs, args.attempts
     x = jnp.asarray(gm.near_brick_actions(np.random.default_rng(0), s * n).reshape(s, n, 7))
-    programs = {"one batch of S*N": (jax.jit(rollout._batch_fn), x.reshape(s * n, 7)),
-                "vmap, merged rule": (jax.jit(jax.vmap(rollout._fn)), x),
-                "vmap, nested": (jax.jit(jax.vmap(rollout._batch_fn)), x)}
+    programs = {"one batch of S*N": (jax.jit(rollout.batch_fn), x.reshape(s * n, 7)),
+                "vmap, merged rule": (jax.jit(jax.vmap(rollout.unjitted)), x),
+                "vmap, nested": (jax.jit(jax.vmap(rollout.batch_fn)), x)}
     verdicts = {}
     print(f"# {jax.devices()[0].platform}; S={s}, N={n}", flush=True)
     for name, (fn, arg) in programs.items():

@@ -84,16 +84,34 @@ class GraspRollout:
     Under ``jax.vmap`` (seeds or hyperparameters of a sweep) the vmapped axes are merged into
     the attempt axis (``flowps_jax.batching.merge_vmap_axes``): S configurations of N attempts
     run as one rollout of S*N attempts, the same program as a single larger batch.
+    ``merge_vmap = False`` (an ablation for benchmarks; set it before the caller's program is
+    traced) leaves the vmapped axes to JAX's batching of every simulator operation instead.
     """
 
     def __init__(self, config: GraspConfig, fn: Callable, models: gm.GraspModels):
         self.config = config
         self.models = models
-        self._batch_fn = fn  # without the merged vmap rule (benchmarks' ablation)
-        self._fn = merge_vmap_axes(fn)
-        self._jit = jax.jit(self._fn)
+        self.merge_vmap = True
+        self._batch_fn = fn
+        self._merged_fn = merge_vmap_axes(fn)
+        self._merged_jit = jax.jit(self._merged_fn)
+        self._nested_jit = jax.jit(fn)
         self._traces = 0
         self.traced_shapes: list[tuple[int, ...]] = []
+
+    @property
+    def batch_fn(self) -> Callable:
+        """The batch function x (N, 7) -> outcomes without jit and without the merged vmap
+        rule (what ``merge_vmap = False`` runs)."""
+        return self._batch_fn
+
+    @property
+    def _fn(self):
+        return self._merged_fn if self.merge_vmap else self._batch_fn
+
+    @property
+    def _jit(self):
+        return self._merged_jit if self.merge_vmap else self._nested_jit
 
     @property
     def num_traces(self) -> int:
