@@ -50,6 +50,10 @@ _STIFF = dict(timestep=0.004, contact_timeconst=0.008, contact_solimp=(0.95, 0.9
               finger_damping=10.0, close_time=0.17)
 
 
+#: Firmer pads on the default (see PRESETS["firm_pads"]).
+_FIRM_PADS = dict(pad_friction=1.3, contact_stiffness=11719.0, contact_damping=250.0)
+
+
 def _stiff(cone, iterations, ls_iterations, studs, condim_floor=3):
     return dict(_STIFF, cone=cone, iterations=iterations, ls_iterations=ls_iterations,
                 use_stud_pairs=studs, finger_condim_floor=condim_floor)
@@ -71,6 +75,13 @@ PRESETS = {
     # (MJX has no condim-1 contact with elliptic cones)
     "stiff_pyramidal_lean": _stiff("pyramidal", 4, 4, False, 1),
     "stiff_pyramidal_lean_ls2": _stiff("pyramidal", 4, 2, False, 1),
+    # the default with firmer pads: pad-brick friction 1.3 (rubber on ABS) and the contact
+    # spring at 3/4 of the default's, given directly as MuJoCo's solref (-stiffness, -damping)
+    # = (-11719 /s^2, -250 /s) (the default's (8 ms, 1) is (-15625, -250)): the brick slips and
+    # spins less in the pads and the spring kicks it less when both pads meet it, so no pad
+    # goes deeper than 3 mm (benchmarks/grasp_sim.md, "Impacts without more steps")
+    "firm_pads": _FIRM_PADS,
+    "firm_pads_mu15": dict(_FIRM_PADS, pad_friction=1.5),
     # the earlier default and its variants
     "soft40": _SOFT40,
     # the first three defaults (62 steps of 4 ms; implicit joint damping, finger kp 4000)

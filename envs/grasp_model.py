@@ -122,7 +122,13 @@ class GraspConfig:
       iterations, ls_iterations: constraint-solver and line-search iteration caps.
       contact_timeconst: solref time constant of all contact pairs (s); 0 means 2 * timestep
       (the stiffest that MuJoCo's reference safety allows).  contact_dampratio: solref's
-      damping ratio.  contact_solimp: (dmin, dmax, width) of the pairs.
+      damping ratio.  contact_stiffness, contact_damping: when > 0, MuJoCo's direct solref
+      (-stiffness, -damping) instead of (timeconst, dampratio): the reference acceleration
+      -b v - k d(r) r with k = stiffness / dmax^2 and b = damping / dmax (1/s^2, 1/s; the
+      reference safety clamp of the time constant does not apply), each replacing its half of
+      the time-constant form (the time constant form has k = 1 / (dmax tc dampratio)^2,
+      b = 2 / (dmax tc)).  contact_solimp: (dmin, dmax, width) or (dmin, dmax, width, midpoint,
+      power) of the pairs (midpoint 0.5, power 2 when left out).
       pad_friction: sliding friction of finger-brick pairs.  floor_friction: of brick-floor
       and finger-floor pairs.  finger_condim_floor: condim of the finger-floor pairs.
       use_stud_pairs: simulate finger-stud contacts (the stud envelope box).
@@ -131,7 +137,11 @@ class GraspConfig:
       finger_kp: servo stiffness on the pad distance (N/m); the force is F whenever the pads
         stand more than F / finger_kp short of the commanded gap.
       finger_damping: joint damping of each finger (N s/m): closing speed F / damping.
-      mount_bandwidth: natural frequency (rad/s) of the critically damped mount servos.
+      finger_profile: () (the gripper's set point is the gap from t = 0: the pads close at
+        F / damping) or (v_0, q_1, v_1, ..., q_n, v_n): the set point follows a planned
+        closing, each pad from the open 0.04 m towards the TCP at v_0 (m/s) down to q_1 (m
+        from the TCP), then at v_1 down to q_2, ..., then at v_n, never below the gap
+        (``control_schedule``); the pads track it while F / damping exceeds the planned speed.
     Attempt:
       close_time, lift_time, hold_time: phase durations (s); lift_height: m.
     Success and flags:
@@ -162,6 +172,8 @@ class GraspConfig:
     ls_iterations: int = 2
     contact_timeconst: float = 0.008
     contact_dampratio: float = 1.0
+    contact_stiffness: float = 0.0
+    contact_damping: float = 0.0
     contact_solimp: tuple = (0.95, 0.99, 0.001)
     pad_friction: float = 1.0
     floor_friction: float = 0.5
@@ -170,6 +182,7 @@ class GraspConfig:
     finger_force: float = 2.0
     finger_kp: float = 2000.0
     finger_damping: float = 10.0
+    finger_profile: tuple = ()
     mount_bandwidth: float = 100.0
     close_time: float = 0.17
     lift_time: float = 0.08
@@ -213,9 +226,11 @@ class GraspConfig:
                 raise ValueError(f"GraspConfig.{name} must be a finite number >= 0, got {value!r}")
         if not (isinstance(self.hold_time, (int, float)) and self.hold_time >= 0):
             raise ValueError(f"GraspConfig.hold_time must be >= 0, got {self.hold_time!r}")
-        if self.contact_timeconst < 0:
-            raise ValueError(
-                f"GraspConfig.contact_timeconst must be >= 0, got {self.contact_timeconst!r}")
+        for name in ("contact_timeconst", "contact_stiffness", "contact_damping"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float))
+                                               and math.isfinite(value) and value >= 0):
+                raise ValueError(f"GraspConfig.{name} must be a finite number >= 0, got {value!r}")
         if self.integrator not in _INTEGRATORS:
             raise ValueError(f"GraspConfig.integrator must be one of {sorted(_INTEGRATORS)}, "
                              f"got {self.integrator!r}")
@@ -231,10 +246,12 @@ class GraspConfig:
         if self.finger_condim_floor not in (1, 3):
             raise ValueError(
                 f"GraspConfig.finger_condim_floor must be 1 or 3, got {self.finger_condim_floor!r}")
-        if len(self.contact_solimp) != 3 or not 0 < self.contact_solimp[0] <= \
-                self.contact_solimp[1] < 1:
-            raise ValueError(f"GraspConfig.contact_solimp must be (dmin, dmax, width) with "
-                             f"0 < dmin <= dmax < 1, got {self.contact_solimp!r}")
+        imp = self.contact_solimp
+        if len(imp) not in (3, 5) or not 0 < imp[0] <= imp[1] < 1 or not imp[2] > 0 or (
+                len(imp) == 5 and not (0 < imp[3] < 1 and imp[4] >= 1)):
+            raise ValueError(f"GraspConfig.contact_solimp must be (dmin, dmax, width[, midpoint, "
+                             f"power]) with 0 < dmin <= dmax < 1, width > 0, 0 < midpoint < 1, "
+                             f"power >= 1, got {self.contact_solimp!r}")
         implicit = self.implicit_damping or self.integrator == "implicitfast"
         omega = self.mount_bandwidth
         if not _servo_stable(omega ** 2, 2 * omega, self.timestep, implicit):
@@ -254,6 +271,12 @@ class GraspConfig:
                              f"got {self.matmul_precision!r}")
         if self.impl != "jax":
             raise ValueError(f"GraspConfig.impl must be 'jax', got {self.impl!r}")
+        prof = tuple(self.finger_profile)
+        if prof and not (len(prof) % 2 == 1 and all(
+                isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in prof)
+                and all(a > b for a, b in zip((_OPEN_Q,) + prof[1::2], prof[1::2]))):
+            raise ValueError(f"GraspConfig.finger_profile must be () or (v_0, q_1, v_1, ..., "
+                             f"q_n, v_n), all > 0, {_OPEN_Q} > q_1 > ... > q_n, got {prof!r}")
         # the finger servo with both fingers on the tendon: stiffness 2 kp per finger, mass
         # 20 g + 30 g armature
         m_f = 0.05
@@ -306,8 +329,10 @@ def _configure_spec(spec: mujoco.MjSpec, config: GraspConfig, servo: tuple | Non
         opt.disableflags |= eulerdamp
     else:
         opt.disableflags &= ~eulerdamp
-    timeconst = config.contact_timeconst or 2 * config.timestep
-    solimp = list(config.contact_solimp) + [0.5, 2.0]
+    solref = [-config.contact_stiffness if config.contact_stiffness else
+              config.contact_timeconst or 2 * config.timestep,
+              -config.contact_damping if config.contact_damping else config.contact_dampratio]
+    solimp = list(config.contact_solimp) + [0.5, 2.0][len(config.contact_solimp) - 3:]
     names = {pair.name for pair in spec.pairs}
     if config.use_stud_pairs:  # the scene file leaves them out (the default)
         for side in ("left", "right"):
@@ -316,7 +341,7 @@ def _configure_spec(spec: mujoco.MjSpec, config: GraspConfig, servo: tuple | Non
                 pair.name, pair.geomname1, pair.geomname2 = (f"{side}_studs", f"finger_{side}",
                                                              "brick_studs")
     for pair in spec.pairs:
-        pair.solref = [timeconst, config.contact_dampratio]
+        pair.solref = solref
         pair.solimp = solimp
         pad = pair.name in ("left_brick", "right_brick", "left_studs", "right_studs")
         mu = config.pad_friction if pad else config.floor_friction
@@ -415,8 +440,10 @@ def control_schedule(pose, gap, config: GraspConfig, kp, kv, mount_mass, xp=np):
     mount ctrl_i = q_ref_i + (kv_i / kp_i) v_ref_i + (M_ii / kp_i) a_ref_i, i.e. a position
     servo kp (q_ref - q) + kv (v_ref - qdot) + M a_ref, whose kv term is the joint damping.
     Only mount z moves: z_ref = pz + h S(u), u = clip((t - close_time) / lift_time, 0, 1),
-    S(u) = 10u^3 - 15u^4 + 6u^5 (minimum jerk).  The gripper's ctrl is the gap throughout.
-
+    S(u) = 10u^3 - 15u^4 + 6u^5 (minimum jerk).  The gripper's ctrl (the pad distance) is the
+    gap throughout, or with ``config.finger_profile`` = (v_0, q_1, v_1, ..., q_n, v_n)
+    max(gap, 2 q(t)): each pad's planned distance from the TCP, q(0) = 0.04, falls at v_i from
+    q_i to q_{i+1} (q_0 = 0.04, reached at t_i), q(t) = q_i - v_i (t - t_i), and at v_n past q_n.
     Args:
       pose: (N, 6) mount targets (px, py, pz, yaw, pitch, roll) in joint order.
       gap: (N,) commanded pad distance.
@@ -438,7 +465,17 @@ def control_schedule(pose, gap, config: GraspConfig, kp, kv, mount_mass, xp=np):
         offset[:, 2] = z_ctrl
     else:
         offset = offset.at[:, 2].set(z_ctrl)
-    grip = xp.broadcast_to(xp.clip(gap, 0.0, MAX_OPENING)[:, None, None], (pose.shape[0], num, 1))
+    grip = xp.clip(gap, 0.0, MAX_OPENING)[:, None, None]
+    if config.finger_profile:
+        speeds, stops = config.finger_profile[0::2], config.finger_profile[1::2]
+        planned = _OPEN_Q - speeds[0] * t
+        q_i, t_i = _OPEN_Q, 0.0
+        for v_prev, q_next, v in zip(speeds, stops, speeds[1:]):
+            t_i += (q_i - q_next) / v_prev
+            q_i = q_next
+            planned = xp.where(t < t_i, planned, q_i - v * (t - t_i))
+        grip = xp.maximum(grip, 2 * planned[None, :, None].astype(grip.dtype))
+    grip = xp.broadcast_to(grip, (pose.shape[0], num, 1))
     return xp.concatenate([ctrl_mount + offset[None], grip], axis=-1)
 
 

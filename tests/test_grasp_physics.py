@@ -96,3 +96,75 @@ def test_bad_arguments_raise():
     with ReferenceRunner(gm.GraspConfig(), 1) as runner:
         with pytest.raises(ValueError, match="nowhere"):
             gp.free_actions(runner, "nowhere", 4, 0)
+
+
+#: The benchmark's attempts (benchmarks/grasp_physics.py, 500 per distribution, seeds 100 + i)
+#: in which the default's pads go deeper than half a finger: both pads meet a centred brick
+#: that turns into them at the end of the closing.
+_DEEP_UNDER_DEFAULT = {"bench": (103, 153), "upright": (320,), "grasp3": (202, 384, 424)}
+
+
+def test_firm_pads_keep_the_benchmarks_deepest_impacts_within_half_a_finger():
+    """Preset firm_pads (pad friction 1.3, contact spring 3/4 of the default's) on the six
+    attempts where the default goes 3.1-3.9 mm deep: all still lift the brick, none deeper
+    than 3 mm; the default on the same attempts is the control (most of them deeper)."""
+    from benchmarks.grasp_sim import PRESETS
+
+    firm = dataclasses.replace(gm.GraspConfig(), **PRESETS["firm_pads"])
+    assert firm.contact_stiffness == 11719.0 and firm.pad_friction == 1.3
+    with ReferenceRunner(gm.GraspConfig()) as runner:
+        x = np.concatenate([gp.free_actions(runner, dist, 500, seed=100 + i)[list(rows)]
+                            for i, dist in enumerate(gp.DISTRIBUTIONS)
+                            for rows in [_DEEP_UNDER_DEFAULT.get(dist, ())] if rows])
+        (_, success, _), qpos = gp.trajectories(runner, x)
+        default = gp.pad_penetration(qpos, runner)
+    assert default["pen_over_half_finger"] >= 4 and success.all()
+    with ReferenceRunner(firm) as runner:
+        (_, success, _), qpos = gp.trajectories(runner, x)
+        pen = gp.pad_penetration(qpos, runner)
+    np.testing.assert_array_equal(success, True)
+    assert pen["pen_over_half_finger"] == 0 and pen["pen_max_mm"] < gp.HALF_FINGER * 1e3
+    assert pen["pen_held_median_mm"] <= 1.0
+
+
+def test_direct_solref_and_full_solimp_reach_the_model():
+    """contact_stiffness / contact_damping write MuJoCo's direct solref (-k, -b); the
+    default's (8 ms, 1) is the same reference spring (k = 1 / tc^2, b = 2 / tc before MuJoCo's
+    division by dmax), so its outcomes are unchanged; a 5-entry solimp is written as given."""
+    direct = dataclasses.replace(gm.GraspConfig(), contact_stiffness=1 / 0.008 ** 2,
+                                 contact_damping=2 / 0.008,
+                                 contact_solimp=(0.95, 0.99, 0.001, 0.4, 3.0))
+    sim = gm.build_models(direct).sim
+    np.testing.assert_allclose(sim.pair_solref, [[-15625.0, -250.0]] * sim.npair)
+    np.testing.assert_allclose(sim.pair_solimp, [[0.95, 0.99, 0.001, 0.4, 3.0]] * sim.npair)
+    same = dataclasses.replace(direct, contact_solimp=(0.95, 0.99, 0.001))
+    x = np.array([[0.6, 0.0, 0.009, 0.0, 0.0, 0.0, 0.005],
+                  [0.6, 0.003, 0.009, 0.0, 0.0, 0.3, 0.005]], np.float32)
+    with ReferenceRunner(gm.GraspConfig(), 1) as a, ReferenceRunner(same, 1) as b:
+        (_, s_a, i_a), q_a = gp.trajectories(a, x)
+        (_, s_b, i_b), q_b = gp.trajectories(b, x)
+    np.testing.assert_array_equal(s_a, s_b)
+    np.testing.assert_allclose(q_a, q_b, atol=1e-9)
+    with pytest.raises(ValueError, match="contact_stiffness"):
+        gm.GraspConfig(contact_stiffness=-1.0)
+    with pytest.raises(ValueError, match="contact_solimp"):
+        gm.GraspConfig(contact_solimp=(0.95, 0.99, 0.001, 1.5, 2.0))
+
+
+def test_finger_profile_plans_the_gripper_set_point():
+    """finger_profile (v_0, q_1, v_1): the set point is twice the planned pad distance,
+    0.04 - v_0 t, then q_1 - v_1 (t - t_1), never below the gap; () keeps the gap."""
+    cfg = dataclasses.replace(gm.GraspConfig(), finger_profile=(0.4, 0.02, 0.1),
+                              finger_damping=4.0)
+    m = gm.build_models(cfg)
+    pose = np.zeros((1, 6))
+    grip = gm.control_schedule(pose, np.array([0.005]), cfg, m.kp, m.kv, m.mount_mass)[0, :, 6]
+    t = (np.arange(cfg.num_steps) + 1) * cfg.timestep
+    q = np.where(t < 0.05, 0.04 - 0.4 * t, 0.02 - 0.1 * (t - 0.05))
+    np.testing.assert_allclose(grip, np.maximum(0.005, 2 * q), atol=1e-12)
+    plain = gm.control_schedule(pose, np.array([0.005]), gm.GraspConfig(), m.kp, m.kv,
+                                m.mount_mass)[0, :, 6]
+    np.testing.assert_array_equal(plain, 0.005)
+    for bad in [(0.4, 0.02), (0.4, 0.05, 0.1), (0.4, 0.02, -0.1), (0.4, 0.02, 0.1, 0.03, 0.1)]:
+        with pytest.raises(ValueError, match="finger_profile"):
+            gm.GraspConfig(finger_profile=bad)
