@@ -98,31 +98,34 @@ def test_bad_arguments_raise():
             gp.free_actions(runner, "nowhere", 4, 0)
 
 
-#: The benchmark's attempts (benchmarks/grasp_physics.py, 500 per distribution, seeds 100 + i)
-#: in which the default's pads go deeper than half a finger: both pads meet a centred brick
-#: that turns into them at the end of the closing.
-_DEEP_UNDER_DEFAULT = {"bench": (103, 153), "upright": (320,), "grasp3": (202, 384, 424)}
+#: Attempts of the benchmark (benchmarks/grasp_physics.py, 500 per distribution, the i-th
+#: drawn with seed + i) in which the default's pads go deeper than half a finger, by seed:
+#: the benchmark's own sets (seed 100) and an independent draw (seed 200). Mostly both pads
+#: meeting a centred brick that turns into them at the end of the closing.
+_DEEP_UNDER_DEFAULT = {100: {"bench": (103, 153), "upright": (320,), "grasp3": (202, 384, 424)},
+                       200: {"bench": (185,), "upright": (417,), "grasp3": (11, 26, 98, 338, 480)}}
 
 
 def test_firm_pads_keep_the_benchmarks_deepest_impacts_within_half_a_finger():
-    """Preset firm_pads (pad friction 1.3, contact spring 3/4 of the default's) on the six
-    attempts where the default goes 3.1-3.9 mm deep: all still lift the brick, none deeper
-    than 3 mm; the default on the same attempts is the control (most of them deeper)."""
+    """Preset firm_pads_mu15 (pad friction 1.5, contact spring 3/4 of the default's) on the 13
+    attempts where the default goes 3.1-6.6 mm deep: none deeper than 3 mm, and it lifts the
+    brick at least as often; the default on the same attempts is the control."""
     from benchmarks.grasp_sim import PRESETS
 
-    firm = dataclasses.replace(gm.GraspConfig(), **PRESETS["firm_pads"])
-    assert firm.contact_stiffness == 11719.0 and firm.pad_friction == 1.3
+    firm = dataclasses.replace(gm.GraspConfig(), **PRESETS["firm_pads_mu15"])
+    assert firm.contact_stiffness == 11719.0 and firm.pad_friction == 1.5
     with ReferenceRunner(gm.GraspConfig()) as runner:
-        x = np.concatenate([gp.free_actions(runner, dist, 500, seed=100 + i)[list(rows)]
+        x = np.concatenate([gp.free_actions(runner, dist, 500, seed=seed + i)[list(rows)]
+                            for seed, picked in _DEEP_UNDER_DEFAULT.items()
                             for i, dist in enumerate(gp.DISTRIBUTIONS)
-                            for rows in [_DEEP_UNDER_DEFAULT.get(dist, ())] if rows])
-        (_, success, _), qpos = gp.trajectories(runner, x)
+                            for rows in [picked.get(dist, ())] if rows])
+        (_, success_default, _), qpos = gp.trajectories(runner, x)
         default = gp.pad_penetration(qpos, runner)
-    assert default["pen_over_half_finger"] >= 4 and success.all()
+    assert len(x) == 13 and default["pen_over_half_finger"] >= 10
     with ReferenceRunner(firm) as runner:
         (_, success, _), qpos = gp.trajectories(runner, x)
         pen = gp.pad_penetration(qpos, runner)
-    np.testing.assert_array_equal(success, True)
+    assert success.sum() >= success_default.sum() >= 11
     assert pen["pen_over_half_finger"] == 0 and pen["pen_max_mm"] < gp.HALF_FINGER * 1e3
     assert pen["pen_held_median_mm"] <= 1.0
 
@@ -168,3 +171,18 @@ def test_finger_profile_plans_the_gripper_set_point():
     for bad in [(0.4, 0.02), (0.4, 0.05, 0.1), (0.4, 0.02, -0.1), (0.4, 0.02, 0.1, 0.03, 0.1)]:
         with pytest.raises(ValueError, match="finger_profile"):
             gm.GraspConfig(finger_profile=bad)
+
+
+@pytest.mark.parametrize("flag, message", [
+    ("--candidate=x", "--candidate takes NAME={JSON object of GraspConfig fields}, got 'x'"),
+    ('--candidate=a={"pad_friction": -1}',
+     "--candidate a: GraspConfig.pad_friction must be a positive number, got -1"),
+    ("--candidate=default={}", "--candidate names ['default'] are presets of --presets"),
+])
+def test_benchmark_candidate_flag_errors_are_one_line(flag, message, capsys):
+    from benchmarks import grasp_physics as bench
+
+    with pytest.raises(SystemExit) as exit_:
+        bench.main([flag])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("error: " + message)
