@@ -77,9 +77,11 @@ PRESETS = {
     "stiff_pyramidal_lean_ls2": _stiff("pyramidal", 4, 2, False, 1),
     # the default with firmer pads: pad-brick friction 1.3 (rubber on ABS) and the contact
     # spring at 3/4 of the default's, given directly as MuJoCo's solref (-stiffness, -damping)
-    # = (-11719 /s^2, -250 /s) (the default's (8 ms, 1) is (-15625, -250)): the brick slips and
-    # spins less in the pads and the spring kicks it less when both pads meet it, so no pad
-    # goes deeper than 3 mm (benchmarks/grasp_sim.md, "Impacts without more steps")
+    # = (-11719 /s^2, -250 /s) (the default's (8 ms, 1) is (-15625, -250)): the brick slips
+    # less in the pads and is kicked less when both pads meet it. With friction 1.5
+    # (firm_pads_mu15) no pad went deeper than 3 mm in 4,000 attempts (1 of another 400 at
+    # 3.14 mm), with friction 1.3 in 2,000 of them but not in the other 2,000
+    # (benchmarks/grasp_sim.md, "Impacts without more steps")
     "firm_pads": _FIRM_PADS,
     "firm_pads_mu15": dict(_FIRM_PADS, pad_friction=1.5),
     # the earlier default and its variants
