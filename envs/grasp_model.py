@@ -142,6 +142,7 @@ class GraspConfig:
         closing, each pad from the open 0.04 m towards the TCP at v_0 (m/s) down to q_1 (m
         from the TCP), then at v_1 down to q_2, ..., then at v_n, never below the gap
         (``control_schedule``); the pads track it while F / damping exceeds the planned speed.
+      mount_bandwidth: natural frequency (rad/s) of the critically damped mount servos.
     Attempt:
       close_time, lift_time, hold_time: phase durations (s); lift_height: m.
     Success and flags:
@@ -444,6 +445,7 @@ def control_schedule(pose, gap, config: GraspConfig, kp, kv, mount_mass, xp=np):
     gap throughout, or with ``config.finger_profile`` = (v_0, q_1, v_1, ..., q_n, v_n)
     max(gap, 2 q(t)): each pad's planned distance from the TCP, q(0) = 0.04, falls at v_i from
     q_i to q_{i+1} (q_0 = 0.04, reached at t_i), q(t) = q_i - v_i (t - t_i), and at v_n past q_n.
+
     Args:
       pose: (N, 6) mount targets (px, py, pz, yaw, pitch, roll) in joint order.
       gap: (N,) commanded pad distance.
