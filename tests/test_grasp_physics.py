@@ -165,6 +165,15 @@ def test_finger_profile_plans_the_gripper_set_point():
     t = (np.arange(cfg.num_steps) + 1) * cfg.timestep
     q = np.where(t < 0.05, 0.04 - 0.4 * t, 0.02 - 0.1 * (t - 0.05))
     np.testing.assert_allclose(grip, np.maximum(0.005, 2 * q), atol=1e-12)
+    # the MJX rollout's path: jax.numpy under jit, float32
+    import jax
+    import jax.numpy as jnp
+
+    traced = jax.jit(lambda p, g: gm.control_schedule(p, g, cfg, m.kp, m.kv, m.mount_mass,
+                                                      xp=jnp))
+    out = np.asarray(traced(jnp.zeros((1, 6), jnp.float32), jnp.array([0.005], jnp.float32)))
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(out[0, :, 6], grip, atol=1e-6)
     plain = gm.control_schedule(pose, np.array([0.005]), gm.GraspConfig(), m.kp, m.kv,
                                 m.mount_mass)[0, :, 6]
     np.testing.assert_array_equal(plain, 0.005)
