@@ -79,8 +79,8 @@ PRESETS = {
     # spring at 3/4 of the default's, given directly as MuJoCo's solref (-stiffness, -damping)
     # = (-11719 /s^2, -250 /s) (the default's (8 ms, 1) is (-15625, -250)): the brick slips
     # less in the pads and is kicked less when both pads meet it. With friction 1.5
-    # (firm_pads_mu15) no pad went deeper than 3 mm in 4,000 attempts (1 of another 400 at
-    # 3.14 mm), with friction 1.3 in 2,000 of them but not in the other 2,000
+    # (firm_pads_mu15) 2 of 5,400 attempts went deeper than 3 mm (the default: 19), with
+    # friction 1.3 as few on the set it was chosen on but not on another
     # (benchmarks/grasp_sim.md, "Impacts without more steps")
     "firm_pads": _FIRM_PADS,
     "firm_pads_mu15": dict(_FIRM_PADS, pad_friction=1.5),
