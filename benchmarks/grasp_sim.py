@@ -75,7 +75,7 @@ PRESETS = {
     # (MJX has no condim-1 contact with elliptic cones)
     "stiff_pyramidal_lean": _stiff("pyramidal", 4, 4, False, 1),
     "stiff_pyramidal_lean_ls2": _stiff("pyramidal", 4, 2, False, 1),
-    # the default with firmer pads: pad-brick friction 1.3 (rubber on ABS) and the contact
+    # the default with firmer pads: pad-brick friction 1.3 (a rubber pad on ABS) and the contact
     # spring at 3/4 of the default's, given directly as MuJoCo's solref (-stiffness, -damping)
     # = (-11719 /s^2, -250 /s) (the default's (8 ms, 1) is (-15625, -250)): the brick slips
     # less in the pads and is kicked less when both pads meet it. With friction 1.5
