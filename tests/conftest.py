@@ -8,6 +8,14 @@ CPU this changes nothing (XLA:CPU computes float32 dots in float32 either way). 
 speed is a benchmark option (benchmarks/gpu.sh tf32, the grasp_sim tf32 preset).
 An explicit JAX_DEFAULT_MATMUL_PRECISION in the environment is kept.
 
+Compiled programs are shared through JAX's persistent compilation cache, in a temporary
+directory of the run (removed at its end) and every program, however quick to compile:
+a program that two tests (two jit objects, or a test and a command line it runs as a
+subprocess, which inherits the directory through the environment) lower to the same HLO
+is compiled once. The cached executable is the very program a fresh compile produces, so
+no check is weakened by it. An explicit JAX_COMPILATION_CACHE_DIR in the environment is
+kept (with its own thresholds).
+
 Shared helpers: tests/cli_driver.py runs many command lines of one script in one
 interpreter (``drive``), so a test of many bad flags pays for one JAX import, not one per
 line. The suite has to stay fast on a 2-core CPU machine (README's test command): a test
@@ -15,9 +23,40 @@ shares compiled programs through module-scoped fixtures (one trainer, one jitted
 configuration, reused by every case and test that runs that configuration).
 """
 
+import atexit
 import os
+import shutil
+import tempfile
 
 import jax
 
 if not os.environ.get("JAX_DEFAULT_MATMUL_PRECISION"):
   jax.config.update("jax_default_matmul_precision", "highest")
+
+
+def _share_compiled_programs():
+  """Points JAX's persistent compilation cache at a fresh temporary directory of this process.
+
+  Each pytest process (every xdist worker) gets its own directory: JAX writes a cache entry
+  in place, not atomically, so two workers sharing one could read each other's half-written
+  entries. A directory inherited from a parent pytest process (the xdist controller) is
+  therefore replaced, one given from outside is kept.
+  """
+  given = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+  if given and given != os.environ.get(_OWN_CACHE):
+    return
+  path = tempfile.mkdtemp(prefix="flowps_jax_test_cache_")
+  atexit.register(shutil.rmtree, path, ignore_errors=True)
+  os.environ[_OWN_CACHE] = path
+  settings = {"jax_compilation_cache_dir": path, "jax_persistent_cache_min_compile_time_secs": 0,
+              "jax_persistent_cache_min_entry_size_bytes": 0}
+  for name, value in settings.items():
+    os.environ[name.upper()] = str(value)  # for the command lines the tests run as subprocesses
+    try:
+      jax.config.update(name, value)
+    except AttributeError:  # an option this jax does not have: its default stays
+      pass
+
+
+_OWN_CACHE = "FLOWPS_JAX_TEST_CACHE_DIR"  # the directory this suite made (not one given from outside)
+_share_compiled_programs()
