@@ -61,6 +61,9 @@ flags.DEFINE_float("cond_beta", 20.0, "conditional: M-projection weight")
 flags.DEFINE_float("cond_radius", 0.01, "conditional: duplicate radius of the buffer in the joint box of (x, e(c)) "
                    "(main job: 0.01)")
 flags.DEFINE_integer("cond_actions", 1, "conditional: actions per context each epoch")
+flags.DEFINE_integer("cond_inner_iters", 12, "conditional: surrogate Adam steps per epoch (main job: 12)")
+flags.DEFINE_boolean("cond_m_from_start", False, "conditional: the M-projection weight beta from the first epoch "
+                     "(main job: 0 until alpha's decay ends)")
 flags.DEFINE_integer("baseline_epochs", 1000, "baseline: epochs per context (main job: 1,000)")
 flags.DEFINE_boolean("conditional", True, "train the conditional run (--noconditional: the baseline alone)")
 flags.DEFINE_boolean("quick", False, "CPU check: 500 epochs of 500 for both runs, the conditional's flow of "
@@ -82,7 +85,9 @@ def _cond_config(quick: bool) -> configs.RunConfig:
                     buffer_size=FLAGS.cond_buffer)
     p_c = float(np.exp(-0.5 * FLAGS.cond_radius**2) / np.sqrt(2.0 * np.pi))
     return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
-                            beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions, **over)
+                            beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions,
+                            inner_iters=FLAGS.cond_inner_iters, m_projection_from_start=FLAGS.cond_m_from_start,
+                            **over)
 
 
 def _meets(cov, prec):

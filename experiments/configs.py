@@ -106,6 +106,8 @@ class RunConfig:
                                  "from T0 to 1 between epochs start and start+length (default: 1)", "floats")
     pretrain_steps: int = _f(500, "maximum-likelihood steps fitting the flow to the uniform on the box (0: none)")
     actions_per_context: int = _f(1, "contextual targets: actions drawn per context each epoch (batch/actions contexts)")
+    m_projection_from_start: bool = _f(False, "the M-projection weight beta from the first epoch (default: 0 until "
+                                       "alpha's decay ends)")
     # traced hyperparameters (Hyper)
     alpha_start: float = _f(0.9, "entropy weight at epoch 0")
     alpha_end: float = _f(0.5, "entropy weight after the decay")
@@ -355,7 +357,7 @@ def train_config(cfg: RunConfig, **overrides):
               buffer_size=cfg.buffer_size, surrogate_hidden=tuple(cfg.surrogate_hidden), unscale=cfg.unscale,
               pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights,
               flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context,
-              reward_temperature=cfg.reward_temperature)
+              reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start)
     kw.update(overrides)
     return TrainConfig(**kw)
 

@@ -255,6 +255,9 @@ class TrainConfig:
       smaller final step lowers the stochastic spread of θ around the fit).
     actions_per_context: contextual targets only: k actions drawn per context in step 1
       (N / k contexts per epoch; batch_size must be a multiple of k).
+    m_projection_from_start: β(t) = β from the first epoch instead of 0 until the α ramp
+      ends (project option, METHOD.md §9: with contexts the buffer must hold every mode
+      at every context before the I-projection concentrates the policy).
     reward_temperature: None (T = 1) or (T0, start, length): the loss uses c·f / T(t)
       and the importance weights r / (T(t)·τ), with T(t) = T0^(1 − clip((t − start) /
       length, 0, 1)) falling geometrically from T0 to 1 (project option).  For fixed α
@@ -286,6 +289,7 @@ class TrainConfig:
     flow_lr_decay: Optional[tuple] = None
     actions_per_context: int = 1
     reward_temperature: Optional[tuple] = None
+    m_projection_from_start: bool = False
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -448,6 +452,12 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         frac = jnp.clip((jnp.asarray(epoch_index, jnp.float32) - start) / length, 0.0, 1.0)
         return jnp.float32(factor) ** frac
 
+    def m_projection_weight(epoch_index, hyper):
+        """β(t): ``beta_schedule``, or β throughout with ``config.m_projection_from_start``."""
+        if config.m_projection_from_start:
+            return jnp.asarray(hyper.beta, jnp.float32)
+        return beta_schedule(epoch_index, hyper.beta, hyper.decay_epochs)
+
     def reward_temperature(epoch_index):
         """T(t) of ``config.reward_temperature`` (1 without it)."""
         if config.reward_temperature is None:
@@ -561,7 +571,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         hyper = state.hyper
         k_fit, k_loss = jax.random.split(key)
         alpha = alpha_schedule(state.epoch, hyper.alpha_start, hyper.alpha_end, hyper.decay_epochs)
-        beta = beta_schedule(state.epoch, hyper.beta, hyper.decay_epochs)
+        beta = m_projection_weight(state.epoch, hyper)
 
         fit = fit_step_inputs(state, k_fit)
         new_buffer = buffer.add(state.buffer, fit["x"], fit["r"], radius_from_pc(hyper.p_c), fit["ok"])
@@ -695,7 +705,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         out.update(
             buffer_fill=jnp.sum(state.buffer.valid).astype(jnp.int32),
             alpha=alpha_schedule(state.epoch, state.hyper.alpha_start, state.hyper.alpha_end, state.hyper.decay_epochs),
-            beta=beta_schedule(state.epoch, state.hyper.beta, state.hyper.decay_epochs),
+            beta=m_projection_weight(state.epoch, state.hyper),
             epoch=state.epoch,
         )
         return out

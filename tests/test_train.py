@@ -229,6 +229,27 @@ def test_reward_temperature_schedule_and_equivalence_with_alpha(gmm_run):
         jax.tree.leaves(s_hot.flow_params), jax.tree.leaves(s_plain.flow_params))) > 1e-3
 
 
+def test_m_projection_from_start_sets_beta_during_the_alpha_ramp(gmm_run):
+    """With m_projection_from_start, β(t) = β from epoch 0 (the default is 0 until the α ramp
+    ends): the M-projection moves the run during the ramp, and with no ramp (E_dec = 0) both
+    schedules are the same program result, bit for bit."""
+    target, _, run, init = gmm_run
+    early = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, m_projection_from_start=True))
+    run_early = jax.jit(early.run_chunk, static_argnums=1)
+    state = init(jax.random.key(7), default_hyper(**dict(_HYPER, beta=2.0)))  # ramp of 100 epochs
+    s_early, m_early = run_early(state, _CHUNK)
+    s_ref, m_ref = run(state, _CHUNK)
+    np.testing.assert_array_equal(np.asarray(m_early["beta"]), 2.0)
+    np.testing.assert_array_equal(np.asarray(m_ref["beta"]), 0.0)
+    assert max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(
+        jax.tree.leaves(s_early.flow_params), jax.tree.leaves(s_ref.flow_params))) > 1e-4
+    assert float(jax.jit(early.evaluate, static_argnums=2)(s_early, jax.random.key(1), 64)["beta"]) == 2.0
+    no_ramp = state.replace(hyper=default_hyper(**dict(_HYPER, beta=2.0, decay_epochs=0.0)))
+    for a, b in zip(jax.tree.leaves(run_early(no_ramp, _CHUNK)[0].flow_params),
+                    jax.tree.leaves(run(no_ramp, _CHUNK)[0].flow_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_short_gmm_run_beats_the_uniform_policy(gmm_run):
     """152 epochs from N(0, I) at the origin, against a uniform policy on the box measured here.
 
