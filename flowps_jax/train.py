@@ -256,8 +256,9 @@ class TrainConfig:
     actions_per_context: contextual targets only: k actions drawn per context in step 1
       (N / k contexts per epoch; batch_size must be a multiple of k).
     m_projection_from_start: β(t) = β from the first epoch instead of 0 until the α ramp
-      ends (project option, METHOD.md §9: with contexts the buffer must hold every mode
-      at every context before the I-projection concentrates the policy).
+      ends (project option, METHOD.md §9: meant to let the buffer act before the
+      I-projection concentrates the policy; on gmm_rot it does not help while the
+      conditional flow stalls, benchmarks/contexts.md).
     reward_temperature: None (T = 1) or (T0, start, length): the loss uses c·f / T(t)
       and the importance weights r / (T(t)·τ), with T(t) = T0^(1 − clip((t − start) /
       length, 0, 1)) falling geometrically from T0 to 1 (project option).  For fixed α
