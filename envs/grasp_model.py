@@ -220,18 +220,14 @@ class GraspConfig:
                      "success_high", "success_low", "reward_v", "contact_dampratio",
                      "pad_friction", "floor_friction"):
             positive(name)
-        for name in ("reward_tilt", "reward_penetration", "reward_contact", "reward_lift"):
+        for name in ("reward_tilt", "reward_penetration", "reward_contact", "reward_lift",
+                     "contact_timeconst", "contact_stiffness", "contact_damping"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
                                                and value >= 0):
                 raise ValueError(f"GraspConfig.{name} must be a finite number >= 0, got {value!r}")
         if not (isinstance(self.hold_time, (int, float)) and self.hold_time >= 0):
             raise ValueError(f"GraspConfig.hold_time must be >= 0, got {self.hold_time!r}")
-        for name in ("contact_timeconst", "contact_stiffness", "contact_damping"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float))
-                                               and math.isfinite(value) and value >= 0):
-                raise ValueError(f"GraspConfig.{name} must be a finite number >= 0, got {value!r}")
         if self.integrator not in _INTEGRATORS:
             raise ValueError(f"GraspConfig.integrator must be one of {sorted(_INTEGRATORS)}, "
                              f"got {self.integrator!r}")
