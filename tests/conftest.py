@@ -16,6 +16,15 @@ is compiled once. The cached executable is the very program a fresh compile prod
 no check is weakened by it. An explicit JAX_COMPILATION_CACHE_DIR in the environment is
 kept (with its own thresholds).
 
+XLA:CPU compiles the suite's programs with its elemental fusion emitter rather than the
+newer MLIR fusion emitters (``--xla_cpu_use_fusion_emitters=false``, appended to XLA_FLAGS
+and so passed on to the command lines): the programs are the same fusions, compiled about
+40% faster (a trainer's ``run_chunk``: 17 s -> 10 s; tests/test_train.py with
+tests/test_grasp.py: 533 s -> 304 s on the 2-core machine). Arithmetic is IEEE float32
+under both; the two emitters approximate exp, log and tanh differently within float32
+round-off, below every tolerance here. An XLA_FLAGS from outside that sets the option
+keeps it; the flag names an XLA:CPU option and leaves a GPU backend alone.
+
 Shared helpers: tests/cli_driver.py runs many command lines of one script in one
 interpreter (``drive``), so a test of many bad flags pays for one JAX import, not one per
 line. The suite has to stay fast on a 2-core CPU machine (README's test command): a test
@@ -58,5 +67,16 @@ def _share_compiled_programs():
       pass
 
 
+def _compile_with_the_elemental_emitter():
+  """Appends --xla_cpu_use_fusion_emitters=false to XLA_FLAGS (module docstring).
+
+  XLA reads XLA_FLAGS when the first backend starts, after this conftest has run.
+  """
+  flags = os.environ.get("XLA_FLAGS", "")
+  if "xla_cpu_use_fusion_emitters" not in flags:
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_use_fusion_emitters=false".strip()
+
+
+_compile_with_the_elemental_emitter()
 _OWN_CACHE = "FLOWPS_JAX_TEST_CACHE_DIR"  # the directory this suite made (not one given from outside)
 _share_compiled_programs()

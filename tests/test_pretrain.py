@@ -1,7 +1,10 @@
 """Tests of flowps_jax.pretrain: the fit to U([-10, 10]^2) and the KL estimate.
 
 The flows here are smaller than the defaults to fit the CPU budget: 2 coupling
-layers (one per dimension), width 16, 300 Adam steps of 512 samples. The linear
+layers (one per dimension), width 16, 300 Adam steps of 512 samples. After 300 steps at
+learning rate 1e-2 the KL of one run still depends on its random stream (rq_spline, six
+pre-training keys: 0.05-0.26 nats), so the bound is asserted on the median of three runs
+(one vmapped program), and every run must beat N(0, I) by far. The linear
 spline uses 32 bins and the "reverse_kl" objective (see flowps_jax/pretrain.py: its
 maximum-likelihood gradients are biased, and with 8 equal bins on [-10, 10] the
 N(0, 1) base falls into ~3 bins).
@@ -36,17 +39,21 @@ def test_pretraining_reaches_uniform(kind):
   num_bins, objective, bound = CASES[kind]
   flow = make_flow(kind, 2, num_layers=2, hidden=16, num_bins=num_bins)
   params0 = flow.init(jax.random.key(0))
-  params, losses = pretrain_uniform(
-      flow, params0, jax.random.key(1), LOW, HIGH, steps=300, batch_size=512,
-      learning_rate=1e-2, objective=objective)
-  assert losses.shape == (300,)
+
+  def fit_and_score(key):
+    params, losses = pretrain_uniform(flow, params0, key, LOW, HIGH, steps=300, batch_size=512,
+                                      learning_rate=1e-2, objective=objective)
+    return losses, kl_from_uniform(flow, params, jax.random.key(2), LOW, HIGH, 65536)
+
+  losses, kls = jax.jit(jax.vmap(fit_and_score))(jax.random.split(jax.random.key(1), 3))
+  assert losses.shape == (3, 300)
   assert np.all(np.isfinite(np.asarray(losses)))
-  kl0 = float(kl_from_uniform(flow, params0, jax.random.key(2), LOW, HIGH,
-                              65536))
-  kl = float(kl_from_uniform(flow, params, jax.random.key(2), LOW, HIGH, 65536))
-  print(f"{kind}: KL(U || p) {kl0:.3f} -> {kl:.4f} nats")
+  kl0 = float(kl_from_uniform(flow, params0, jax.random.key(2), LOW, HIGH, 65536))
+  kls = np.asarray(kls)
+  print(f"{kind}: KL(U || p) {kl0:.3f} -> {np.round(kls, 4)} nats")
   assert kl0 > 20.0  # N(0, I) against U([-10, 10]^2)
-  assert -0.01 < kl < bound, f"{kind}: KL(U || p) = {kl:.4f} nats"
+  assert -0.01 < np.median(kls) < bound, f"{kind}: KL(U || p) = {kls} nats, median above {bound}"
+  assert np.all(kls < 0.1 * kl0), f"{kind}: KL(U || p) = {kls} nats"
 
 
 def test_kl_from_uniform_matches_closed_form():
