@@ -64,6 +64,12 @@ flags.DEFINE_integer("cond_actions", 1, "conditional: actions per context each e
 flags.DEFINE_integer("cond_inner_iters", 12, "conditional: surrogate Adam steps per epoch (main job: 12)")
 flags.DEFINE_boolean("cond_m_from_start", False, "conditional: the M-projection weight beta from the first epoch "
                      "(main job: 0 until alpha's decay ends)")
+flags.DEFINE_string("cond_curriculum", "", "conditional: the context curriculum w0,epochs (TrainConfig."
+                    "context_curriculum: training angles U[0, 2 pi w), w rising linearly from w0 to 1 over the first "
+                    "epochs; default: none)")
+flags.DEFINE_boolean("cond_without_curriculum", False, "with --cond_curriculum: also train the conditional run without "
+                     "it, in the same invocation (the same-run baseline; its record is 'conditional_without_curriculum')")
+flags.DEFINE_integer("quick_epochs", 500, "epochs of both runs under --quick")
 flags.DEFINE_integer("baseline_epochs", 1000, "baseline: epochs per context (main job: 1,000)")
 flags.DEFINE_boolean("conditional", True, "train the conditional run (--noconditional: the baseline alone)")
 flags.DEFINE_boolean("quick", False, "CPU check: 500 epochs of 500 for both runs, the conditional's flow of "
@@ -76,7 +82,7 @@ def _cond_config(quick: bool) -> configs.RunConfig:
     """The conditional run's RunConfig: the main job's algorithm settings with a wider flow,
     surrogate and buffer (the pairs spread over the context circle)."""
     if quick:
-        over = dict(epochs=500, batch=500, decay_epochs=200.0, hidden=64, num_layers=8,
+        over = dict(epochs=FLAGS.quick_epochs, batch=500, decay_epochs=200.0, hidden=64, num_layers=8,
                     surrogate_hidden=(128, 128), buffer_size=512)
     else:
         over = dict(epochs=FLAGS.cond_epochs, batch=FLAGS.cond_batch, decay_epochs=FLAGS.cond_decay_epochs,
@@ -84,10 +90,16 @@ def _cond_config(quick: bool) -> configs.RunConfig:
                     surrogate_hidden=tuple(int(v) for v in FLAGS.cond_surrogate.split(",")),
                     buffer_size=FLAGS.cond_buffer)
     p_c = float(np.exp(-0.5 * FLAGS.cond_radius**2) / np.sqrt(2.0 * np.pi))
+    curriculum = None
+    if FLAGS.cond_curriculum.strip():
+        try:
+            curriculum = tuple(float(v) for v in FLAGS.cond_curriculum.split(","))
+        except ValueError:
+            raise configs.ConfigError(f"--cond_curriculum must be w0,epochs, got {FLAGS.cond_curriculum!r}") from None
     return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
                             beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions,
                             inner_iters=FLAGS.cond_inner_iters, m_projection_from_start=FLAGS.cond_m_from_start,
-                            **over)
+                            context_curriculum=curriculum, **over)
 
 
 def _meets(cov, prec):
@@ -108,12 +120,15 @@ def _chunks(total, every):
         yield n, done
 
 
-def run_conditional(cfg: configs.RunConfig, seeds, every, eval_samples, log):
+def run_conditional(cfg: configs.RunConfig, seeds, every, eval_samples, log, name="conditional"):
+    """Trains and evaluates the seeds as one program, a generator: it yields the curve so far
+    after every evaluation (so that several runs can take turns, ``main``) and returns
+    (rows, curve, wall seconds). Wall times count this run's own time, not the turns of others."""
     built = configs.build(cfg)
     trainer = built.trainer
     keys = jnp.stack([jax.random.key(s) for s in seeds])
     hyper = jax.tree.map(lambda v: jnp.broadcast_to(v, (len(seeds),)), built.hyper)
-    t0 = time.time()
+    t0 = time.time()  # moved forward by the time spent in other runs' turns
     states = jax.jit(jax.vmap(trainer.init))(keys, hyper)
     chunk = jax.jit(jax.vmap(trainer.run_chunk, (0, None)), static_argnums=1)
     evaluate = jax.jit(jax.vmap(trainer.evaluate, (0, 0, None)), static_argnums=2)
@@ -128,9 +143,12 @@ def run_conditional(cfg: configs.RunConfig, seeds, every, eval_samples, log):
                    precision_per_context=ev["precision_per_context"].tolist(),
                    wall_s=round(time.time() - t0, 1))
         curve.append(rec)
-        log(f"conditional epoch {done}: coverage {np.round(ev['coverage'], 3)} (min {np.round(ev['coverage_min'], 3)}), "
+        log(f"{name} epoch {done}: coverage {np.round(ev['coverage'], 3)} (min {np.round(ev['coverage_min'], 3)}), "
             f"precision {np.round(ev['precision'], 3)} (min {np.round(ev['precision_min'], 3)}), "
             f"{rec['wall_s']} s")
+        paused = time.time()
+        yield curve
+        t0 += time.time() - paused
     rows = []
     for i, seed in enumerate(seeds):
         evals = np.array([r["evaluations"][i] for r in curve])
@@ -195,19 +213,40 @@ def main(argv):
         print(f"gmm_rot.py: error: need --contexts >= 1, --every >= 1 and 0 <= --baseline_contexts <= --contexts, "
               f"got {FLAGS.contexts}, {FLAGS.every}, {FLAGS.baseline_contexts}", file=sys.stderr)
         return 2
+    if FLAGS.quick_epochs < 1:
+        print(f"gmm_rot.py: error: --quick_epochs must be >= 1, got {FLAGS.quick_epochs}", file=sys.stderr)
+        return 2
+    try:
+        cfg = _cond_config(FLAGS.quick)
+    except configs.ConfigError as err:
+        print(f"gmm_rot.py: error: {err}", file=sys.stderr)
+        return 2
+    if FLAGS.cond_without_curriculum and cfg.context_curriculum is None:
+        print("gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum", file=sys.stderr)
+        return 2
     os.makedirs(FLAGS.out, exist_ok=True)
-    cfg = _cond_config(FLAGS.quick)
     base_epochs = 500 if FLAGS.quick else FLAGS.baseline_epochs
     log = lambda m: print(m, flush=True)  # noqa: E731
     log(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
     result = dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), host=platform.node(),
                   date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), goal=dict(
                       coverage=GOAL_COVERAGE, precision=GOAL_PRECISION))
-    if FLAGS.conditional:
-        cond_rows, cond_curve, cond_wall = run_conditional(cfg, seeds, FLAGS.every, FLAGS.eval_samples, log)
-        result["conditional"] = dict(config=cfg.to_dict(), rows=cond_rows, curve=cond_curve,
-                                     wall_s=round(cond_wall, 1))
-        _write(result)  # the conditional record survives a baseline that is cut short
+    runs = {"conditional": cfg} if FLAGS.conditional else {}
+    if FLAGS.conditional and FLAGS.cond_without_curriculum:
+        runs["conditional_without_curriculum"] = cfg.replace(context_curriculum=None)
+    # The conditional runs take turns every --every epochs (the same load on each); every
+    # record is written as it comes, so a run cut short keeps its curve so far.
+    pending = {name: run_conditional(c, seeds, FLAGS.every, FLAGS.eval_samples, log, name) for name, c in runs.items()}
+    while pending:
+        for name in list(pending):
+            try:
+                curve = next(pending[name])
+                result[name] = dict(config=runs[name].to_dict(), curve=curve, unfinished=True)
+            except StopIteration as done:
+                rows, curve, wall = done.value
+                result[name] = dict(config=runs[name].to_dict(), rows=rows, curve=curve, wall_s=round(wall, 1))
+                del pending[name]
+            _write(result)
     base_rows = []
     if FLAGS.baseline_contexts:
         base_rows, base_curve, base_wall, base_cfg = run_baseline(cfg, FLAGS.baseline_contexts, base_epochs,
@@ -230,12 +269,16 @@ def table(result) -> str:
     """Markdown summary of a gmm_rot.json record."""
     lines = ["| run | coverage (mean / min over contexts) | precision (mean / min) | contexts at goal | "
              "evaluations | to goal (mean) | to goal (every context) |", "|---|---|---|---|---|---|---|"]
-    for r in result.get("conditional", {}).get("rows", []):
-        j = len(result["conditional"]["curve"][-1]["coverage_per_context"][0])
-        lines.append(f"| conditional, seed {r['seed']} | {r['coverage']:.3f} / {r['coverage_min']:.3f} | "
-                     f"{r['precision']:.3f} / {r['precision_min']:.3f} | {r['contexts_meeting_goal']}/{j} | "
-                     f"{r['evaluations']:,} | {r['evaluations_to_goal_mean'] or '-'} | "
-                     f"{r['evaluations_to_goal_every_context'] or '-'} |")
+    for name in ("conditional", "conditional_without_curriculum"):
+        for r in result.get(name, {}).get("rows", []):
+            j = len(result[name]["curve"][-1]["coverage_per_context"][0])
+            label = name.replace("_", " ")
+            if name == "conditional" and result[name]["config"].get("context_curriculum"):
+                label += f" (curriculum {tuple(result[name]['config']['context_curriculum'])})"
+            lines.append(f"| {label}, seed {r['seed']} | {r['coverage']:.3f} / {r['coverage_min']:.3f} | "
+                         f"{r['precision']:.3f} / {r['precision_min']:.3f} | {r['contexts_meeting_goal']}/{j} | "
+                         f"{r['evaluations']:,} | {r['evaluations_to_goal_mean'] or '-'} | "
+                         f"{r['evaluations_to_goal_every_context'] or '-'} |")
     base = result.get("baseline")
     if base:
         rows = base["rows"]

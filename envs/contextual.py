@@ -17,7 +17,8 @@ context under ``jax.vmap``.
 ``grasp7_pose`` (envs/grasp.py) is the grasp with the brick's pose on the tray as the context.
 
 ``gmm_rot`` (METHOD §9): the thesis's gmm rotated about the origin by the angle
-c in [0, 2 pi), q~(x | c) = q_gmm(R(c)^T x), with features (cos c, sin c). The box
+c in [0, 2 pi), q~(x | c) = q_gmm(R(c)^T x), with features (cos c, sin c) and the
+curriculum anchor c = 0 (a curriculum of width w draws U[0, 2 pi w)). The box
 [-10, 10]^2 holds every rotation's modes (radius 5), so Z(c) is the same for all c.
 Because the gmm is invariant under rotations by pi/3, q~(. | c) = q~(. | c + pi/3); the
 default held-out contexts c_j = 2 pi (j + 1/2) / 25, j = 0..24, fall at 25 distinct
@@ -28,7 +29,7 @@ probability one.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -61,6 +62,11 @@ class ContextualTarget:
         maps (M, D) -> (M,), log p(. | c).
       eval_contexts: (J, C) float32, held-out contexts for ``Trainer.evaluate``.
       info: extra facts.
+      context_anchor: None, or (C,) float32: the context a that a context curriculum
+        (``TrainConfig.context_curriculum``, METHOD.md §9) starts from: training then draws
+        c = c' − (1 − w(t))(c' − a), c' ~ rho, which for w near 0 lies near a. Pick a
+        context of rho's support whose neighbourhood is a fair first task (gmm_rot:
+        the angle 0; grasp7_pose: the tray centre, yaw 0).
     """
 
     name: str
@@ -77,6 +83,16 @@ class ContextualTarget:
     evaluate: Callable
     eval_contexts: np.ndarray
     info: dict = dataclasses.field(default_factory=dict)
+    context_anchor: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        if self.context_anchor is None:
+            return
+        anchor = np.asarray(self.context_anchor, np.float32)
+        if anchor.shape != (self.context_dim,) or not np.all(np.isfinite(anchor)):
+            raise ValueError(f"context_anchor of {self.name} must be finite of shape ({self.context_dim},), "
+                             f"got {self.context_anchor!r}")
+        object.__setattr__(self, "context_anchor", anchor)
 
     def at(self, c) -> Target:
         """The plain ``Target`` of context c (C,): reward x -> r(x, c), evaluate at c.
@@ -165,4 +181,4 @@ def make_gmm_rot(*, num_eval_contexts: int = 25, reference_samples: int = 2000) 
         name="gmm_rot", dim=2, low=base.low, high=base.high, context_dim=1, feature_dim=2,
         feature_low=-np.ones(2, np.float32), feature_high=np.ones(2, np.float32),
         sample_context=sample_context, features=features, reward=reward, evaluate=evaluate,
-        eval_contexts=eval_contexts, info=info)
+        eval_contexts=eval_contexts, info=info, context_anchor=np.zeros(1, np.float32))

@@ -416,7 +416,9 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
       = ((x - 0.6) / 0.05, y / 0.05, cos yaw, sin yaw) in [-1, 1]^4, evaluate(key, x (S, 7),
       c (3,), log_prob_fn=None, alpha=1.0) -> grasp7's evaluate dict at one pose
       (num_yaw_modes of the grasp's yaw on the brick, yaw - c_yaw) and ``eval_contexts``: 100
-      fixed poses drawn from the range (numpy seed 20261216), held out from training.
+      fixed poses drawn from the range (numpy seed 20261216), held out from training;
+      ``context_anchor`` = DEFAULT_CONTEXT, the tray centre with yaw 0 (a context
+      curriculum of width w draws x, y, yaw within w of the range's half-widths around it).
       ``info`` adds rollout(x, c) -> (reward, success, info) of pairs, evaluate_pairs(key, x,
       c (S, 3)), the context box, the plain-MuJoCo reference and the pose helpers.  Concrete
       contexts are checked (shape, range: a ValueError); traced ones for their shape.
@@ -465,4 +467,5 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
         context_dim=3, feature_dim=4, feature_low=-np.ones(4, np.float32),
         feature_high=np.ones(4, np.float32),
         sample_context=uniform_contexts(gm.CONTEXT_LOW, gm.CONTEXT_HIGH), features=features,
-        reward=reward, evaluate=evaluate, eval_contexts=eval_contexts, info=info)
+        reward=reward, evaluate=evaluate, eval_contexts=eval_contexts, info=info,
+        context_anchor=gm.DEFAULT_CONTEXT.copy())

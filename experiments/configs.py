@@ -108,6 +108,9 @@ class RunConfig:
     actions_per_context: int = _f(1, "contextual targets: actions drawn per context each epoch (batch/actions contexts)")
     m_projection_from_start: bool = _f(False, "the M-projection weight beta from the first epoch (default: 0 until "
                                        "alpha's decay ends)")
+    context_curriculum: Any = _f(None, "w0,epochs: contextual targets: training contexts c' - (1-w)(c' - a), c' ~ rho, "
+                                 "around the target's context_anchor a, the width w rising linearly from w0 to 1 over "
+                                 "the first epochs (default: c ~ rho throughout)", "floats")
     # traced hyperparameters (Hyper)
     alpha_start: float = _f(0.9, "entropy weight at epoch 0")
     alpha_end: float = _f(0.5, "entropy weight after the decay")
@@ -180,7 +183,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     """
     from envs import TARGET_NAMES
     from flowps_jax.flows import FLOW_KINDS
-    from flowps_jax.train import check_flow_lr_decay, check_hyper, check_reward_temperature
+    from flowps_jax.train import check_context_curriculum, check_flow_lr_decay, check_hyper, check_reward_temperature
 
     if cfg.target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {cfg.target!r}; choose one of {', '.join(TARGET_NAMES)}")
@@ -217,6 +220,11 @@ def validate(cfg: RunConfig) -> RunConfig:
     except ValueError:
         raise ConfigError("--reward_temperature must be T0,start,length with T0 >= 1, start >= 0 and "
                           f"length > 0, got {cfg.reward_temperature!r}") from None
+    try:
+        curriculum = check_context_curriculum(cfg.context_curriculum)
+    except ValueError:
+        raise ConfigError("--context_curriculum must be w0,epochs with w0 in [0, 1] and epochs > 0, "
+                          f"got {cfg.context_curriculum!r}") from None
     if (cfg.box_low is None) != (cfg.box_high is None):
         raise ConfigError("--box_low and --box_high must be given together")
     box = {}
@@ -229,7 +237,8 @@ def validate(cfg: RunConfig) -> RunConfig:
             raise ConfigError(f"the box needs finite box_low < box_high in every dimension, got {low} and {high}")
         box = dict(box_low=low, box_high=high)
     return dataclasses.replace(cfg, target_kwargs=_kwargs(cfg.target_kwargs), surrogate_hidden=tuple(
-        int(h) for h in hidden), flow_lr_decay=decay, reward_temperature=temperature, **box)
+        int(h) for h in hidden), flow_lr_decay=decay, reward_temperature=temperature,
+        context_curriculum=curriculum, **box)
 
 
 def saved_identity(saved: Mapping[str, Any]) -> dict:
@@ -253,7 +262,7 @@ def from_dict(d: Mapping[str, Any]) -> RunConfig:
     d = dict(d)
     if "surrogate_hidden" in d:
         d["surrogate_hidden"] = tuple(d["surrogate_hidden"])
-    for k in ("box_low", "box_high", "flow_lr_decay", "reward_temperature"):
+    for k in ("box_low", "box_high", "flow_lr_decay", "reward_temperature", "context_curriculum"):
         if d.get(k) is not None:
             d[k] = tuple(d[k])
     return validate(RunConfig(**d))
@@ -357,7 +366,8 @@ def train_config(cfg: RunConfig, **overrides):
               buffer_size=cfg.buffer_size, surrogate_hidden=tuple(cfg.surrogate_hidden), unscale=cfg.unscale,
               pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights,
               flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context,
-              reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start)
+              reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
+              context_curriculum=cfg.context_curriculum)
     kw.update(overrides)
     return TrainConfig(**kw)
 

@@ -14,6 +14,12 @@ geometrically from T_0 to 1 between epochs E_0 and E_0 + E_T:
 
     T(t) = T_0 ^ (1 − clip((t − E_0) / E_T, 0, 1)).
 
+The context curriculum's width (a project option for contextual targets,
+``TrainConfig.context_curriculum``, METHOD.md §9) rises linearly from w_0 to 1 over the
+first E_w epochs:
+
+    w(t) = w_0 + (1 − w_0) · min(t / E_w, 1).
+
 All arguments may be traced (``jax.vmap`` over a grid of schedules works); ``t`` is
 the epoch index, counted from 0. ``E_dec = 0`` means no decay: α(t) = α_end and
 β(t) = β from the first epoch.
@@ -24,7 +30,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-__all__ = ["alpha_schedule", "beta_schedule", "temperature_schedule"]
+__all__ = ["alpha_schedule", "beta_schedule", "curriculum_schedule", "temperature_schedule"]
 
 
 def alpha_schedule(
@@ -70,3 +76,20 @@ def temperature_schedule(epoch: ArrayLike, start_temperature: ArrayLike, start: 
     t = jnp.asarray(epoch, jnp.float32)
     frac = jnp.clip((t - jnp.asarray(start, jnp.float32)) / jnp.asarray(length, jnp.float32), 0.0, 1.0)
     return jnp.asarray(start_temperature, jnp.float32) ** (1.0 - frac)
+
+
+def curriculum_schedule(epoch: ArrayLike, start_width: ArrayLike, length: ArrayLike) -> jnp.ndarray:
+    """Context curriculum width w(t) = w_0 + (1 − w_0) · min(t / E_w, 1): w_0 at t = 0, 1 from E_w on.
+
+    Args:
+      epoch: epoch index t >= 0 (may be traced).
+      start_width: w_0 in [0, 1].
+      length: E_w > 0, the epochs of the rise.
+    Returns:
+      float32 scalar w(t) in [w_0, 1], computed as 1 − (1 − w_0)(1 − min(t / E_w, 1)) so
+      that it is exactly 1 once the rise is over.
+    """
+    t = jnp.asarray(epoch, jnp.float32)
+    w0 = jnp.asarray(start_width, jnp.float32)
+    frac = jnp.minimum(t / jnp.asarray(length, jnp.float32), 1.0)
+    return 1.0 - (1.0 - w0) * (1.0 - frac)

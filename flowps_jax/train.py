@@ -54,7 +54,7 @@ from jax.typing import ArrayLike
 from flowps_jax.buffer import PC_MAX, BufferState, make_buffer, pc_from_radius, radius_from_pc
 from flowps_jax.losses import policy_loss
 from flowps_jax.pretrain import pretrain_uniform
-from flowps_jax.schedules import alpha_schedule, beta_schedule, temperature_schedule
+from flowps_jax.schedules import alpha_schedule, beta_schedule, curriculum_schedule, temperature_schedule
 from flowps_jax.surrogate import ACTIVATIONS, make_surrogate, scale_rewards
 
 __all__ = [
@@ -64,6 +64,7 @@ __all__ = [
     "check_hyper",
     "check_flow_lr_decay",
     "check_reward_temperature",
+    "check_context_curriculum",
     "TrainConfig",
     "TrainState",
     "Trainer",
@@ -225,6 +226,22 @@ def check_reward_temperature(value: Any) -> Optional[tuple]:
     return tuple(float(v) for v in temp)
 
 
+def check_context_curriculum(value: Any) -> Optional[tuple]:
+    """``TrainConfig.context_curriculum`` as a tuple of floats (None stays None).
+
+    Raises ValueError unless it is (w0 in [0, 1], epochs > 0).
+    """
+    if value is None:
+        return None
+    curr = tuple(value) if isinstance(value, (tuple, list)) else ()
+    ok = len(curr) == 2 and all(isinstance(v, (int, float, np.integer, np.floating))
+                                and not isinstance(v, bool) and np.isfinite(v) for v in curr)
+    if not (ok and 0 <= curr[0] <= 1 and curr[1] > 0):
+        raise ValueError("TrainConfig.context_curriculum must be (w0 in [0, 1], epochs > 0) "
+                         f"or None, got {value!r}")
+    return tuple(float(v) for v in curr)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Static settings of a run (Python values; changing one recompiles).
@@ -265,6 +282,16 @@ class TrainConfig:
       the I-projection then aims at q̃^(1/(α T)) (with ``unscale``; without it the
       σ-scaling multiplies T by s).  Unlike a larger α it also heats the M-projection's
       weights, so both terms aim at the same heated target while T > 1.
+    context_curriculum: contextual targets only, None (contexts c ~ ρ throughout) or
+      (w0, epochs): every context drawn in training (step 1's policy samples and the
+      loss batch's fresh contexts) is c = c' − (1 − w(t))(c' − a), c' ~ ρ, with the
+      target's ``context_anchor`` a and w(t) = w0 + (1 − w0)·min(1, t / epochs): at
+      first contexts near a, the whole of ρ from epoch ``epochs`` on (project option,
+      METHOD.md §9: it breaks the rotation symmetry that stalls the conditional flow on
+      gmm_rot). For an angle with a = 0 and ρ = U[0, 2π) the draws are U[0, 2πw).
+      Pre-training keeps c ~ ρ: its target U(B) is the same at every context, so it has
+      no symmetry to break, and it starts the flow near uniform at every context the
+      curriculum reaches later. ``evaluate`` keeps the target's held-out contexts.
     """
 
     batch_size: int = 2000
@@ -291,6 +318,7 @@ class TrainConfig:
     actions_per_context: int = 1
     reward_temperature: Optional[tuple] = None
     m_projection_from_start: bool = False
+    context_curriculum: Optional[tuple] = None
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -328,6 +356,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.flow_grad_clip must be > 0 or None, got {self.flow_grad_clip!r}")
         object.__setattr__(self, "flow_lr_decay", check_flow_lr_decay(self.flow_lr_decay))
         object.__setattr__(self, "reward_temperature", check_reward_temperature(self.reward_temperature))
+        object.__setattr__(self, "context_curriculum", check_context_curriculum(self.context_curriculum))
 
 
 @flax.struct.dataclass
@@ -422,6 +451,15 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
                          f"{'contextual' if contextual else 'not contextual'})")
     if config.actions_per_context != 1 and not contextual:
         raise ValueError(f"TrainConfig.actions_per_context={config.actions_per_context} needs a contextual target")
+    anchor = None
+    if config.context_curriculum is not None:
+        if not contextual:
+            raise ValueError(f"TrainConfig.context_curriculum={config.context_curriculum} needs a contextual target, "
+                             f"got {getattr(target, 'name', target)!r}")
+        if getattr(target, "context_anchor", None) is None:
+            raise ValueError(f"TrainConfig.context_curriculum={config.context_curriculum} needs a context_anchor, "
+                             f"and target {getattr(target, 'name', target)!r} names none")
+        anchor = jnp.asarray(target.context_anchor, jnp.float32)
     dim = target.dim
     low = np.asarray(target.low, np.float32)
     high = np.asarray(target.high, np.float32)
@@ -474,14 +512,23 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         r, finite, n_bad = sanitize_rewards(r_raw, config.nonfinite_floor)
         return x_safe, r, finite & x_ok, n_bad
 
-    def draw(params, key, num):
-        """num policy samples: (x, c, e) with c ~ ρ (k actions each) and e = features(c);
-        c and e are None for a plain target."""
+    def training_contexts(key, num, epoch_index):
+        """num training contexts (num, C): c ~ ρ, or with ``config.context_curriculum``
+        c = c' − (1 − w(t))(c' − a), c' ~ ρ (exactly c' once w(t) = 1)."""
+        c = target.sample_context(key, num)
+        if anchor is None:
+            return c
+        shrink = 1.0 - curriculum_schedule(epoch_index, *config.context_curriculum)
+        return c - shrink * (c - anchor)
+
+    def draw(params, key, num, epoch_index):
+        """num policy samples: (x, c, e) with training contexts c (k actions each) and
+        e = features(c); c and e are None for a plain target."""
         if not contextual:
             x, _ = flow.sample_and_log_prob(params, key, num)
             return x, None, None
         k_c, k_x = jax.random.split(key)
-        c = jnp.repeat(target.sample_context(k_c, num // config.actions_per_context),
+        c = jnp.repeat(training_contexts(k_c, num // config.actions_per_context, epoch_index),
                        config.actions_per_context, axis=0)
         e = target.features(c)
         x, _ = flow.sample_and_log_prob(params, k_x, num, context=e)
@@ -520,7 +567,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         hyper = state.hyper
         active = jnp.minimum(hyper.inner_iters, float(num_inner))
         if not config.fresh_inner_samples:
-            x, c, e = draw(state.flow_params, key, n)
+            x, c, e = draw(state.flow_params, key, n, state.epoch)
             x, r, ok, n_bad = evaluate_batch(x, c)
             x = joint(x, e)
             r_hat, sigma, scale = scale_rewards(r)
@@ -542,7 +589,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             sp, so, sigma, scale, mse_b, mse_a = carry
             k, step_key = inputs
             on = k < active
-            x, c, e = draw(state.flow_params, step_key, n)
+            x, c, e = draw(state.flow_params, step_key, n, state.epoch)
             x, r, ok, n_bad = evaluate_batch(x, c)
             x = joint(x, e)
             r_hat, sig, sc = scale_rewards(r)
@@ -583,7 +630,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         buffer_x, context_kw, e_loss = new_buffer.x, {}, None
         if contextual:  # fresh contexts for the loss batch; each buffer pair keeps its own
             k_ctx, k_loss = jax.random.split(k_loss)
-            c_loss = target.sample_context(k_ctx, n_loss)
+            c_loss = training_contexts(k_ctx, n_loss, state.epoch)
             e_loss = target.features(c_loss)
             buffer_x = new_buffer.x[:, :dim]
             context_kw = dict(context=e_loss, buffer_context=new_buffer.x[:, dim:])

@@ -151,3 +151,65 @@ def test_trainer_errors(target):
         TrainConfig(batch_size=10, actions_per_context=4)
     with pytest.raises(ValueError, match="actions_per_context=2 needs a contextual target"):
         make_trainer(plain, envs.make_target("gmm"), TrainConfig(batch_size=8, actions_per_context=2))
+
+
+def test_context_curriculum_draws_follow_the_width(target):
+    """With context_curriculum=(w0, E) the contexts of step 1 and of the loss batch lie in
+    [a, a + 2 pi w(t)) = [0, 2 pi w(t)), w(t) = w0 + (1 - w0) min(1, t / E), and span it.
+    Observed through a reward that returns the context angle (r(x, c) = c): reward_max and
+    reward_mean are step 1's largest and mean context; with the exact reward in the loss,
+    -alpha * entropy - i_projection is the loss batch's mean context. The epoch counter is
+    traced, so one jitted epoch serves every t."""
+    angle = envs.contextual.ContextualTarget(**{**{f: getattr(target, f) for f in (
+        "name", "dim", "low", "high", "context_dim", "feature_dim", "feature_low", "feature_high",
+        "sample_context", "features", "evaluate", "eval_contexts", "info", "context_anchor")},
+        "reward": lambda x, c: jnp.asarray(c, jnp.float32)[..., 0] + 0.0 * x[..., 0]})
+    w0, length = 0.05, 40.0
+    _, trainer = _tiny_trainer(angle, batch_size=512, exact_reward_gradient=True, pretrain_steps=0,
+                               context_curriculum=(w0, length))
+    state = jax.jit(trainer.init)(jax.random.key(0), default_hyper())
+    epoch = jax.jit(lambda s, t: trainer.epoch(s.replace(epoch=t), jax.random.key(3))[1])
+    for t in (0, 20, 40, 90):
+        w = w0 + (1 - w0) * min(1.0, t / length)
+        m = epoch(state, jnp.int32(t))
+        top, mean = float(m["reward_max"]), float(m["reward_mean"])
+        loss_mean = -float(m["alpha"]) * float(m["entropy"]) - float(m["i_projection"])
+        assert 0.97 * 2 * np.pi * w < top < 2 * np.pi * w, (t, top)
+        assert abs(mean - np.pi * w) < 0.1 * np.pi * w, (t, mean)  # U[0, 2 pi w): sd / sqrt(512) = 2.6 %
+        assert abs(loss_mean - np.pi * w) < 0.1 * np.pi * w, (t, loss_mean)
+
+
+def test_context_curriculum_finished_equals_the_default_run_bitwise(target):
+    """Three epochs from epoch 1 with a curriculum that ended there (w0 = 0.1 over one epoch:
+    w = 1 exactly) give the states and metrics of the default (no curriculum) bit for bit;
+    the draws c' - (1 - w)(c' - a) reduce to c' ~ rho, so the default's path is unchanged.
+    (test_context_curriculum_draws_follow_the_width shows that w < 1 moves them.)"""
+    hyper = default_hyper(decay_epochs=1.0)
+    leaves = []
+    for curriculum in (None, (0.1, 1.0)):
+        _, trainer = _tiny_trainer(target, pretrain_steps=0, context_curriculum=curriculum)
+        state = trainer.init(jax.random.key(0), hyper).replace(epoch=jnp.int32(1))
+        out = jax.jit(trainer.run_chunk, static_argnums=1)(state, 3)
+        leaves.append([np.asarray(jax.random.key_data(v) if jax.dtypes.issubdtype(v.dtype, jax.dtypes.prng_key) else v)
+                       for v in jax.tree.leaves(out)])
+    assert len(leaves[0]) == len(leaves[1]) > 20
+    for a, b in zip(*leaves):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_context_curriculum_errors(target):
+    for bad in ((1.5, 10.0), (-0.1, 10.0), (0.1, 0.0), (0.1,), (0.1, float("nan")), "0.1,10"):
+        with pytest.raises(ValueError, match="context_curriculum must be .w0 in .0, 1., epochs > 0. or None, got"):
+            TrainConfig(context_curriculum=bad)
+    plain = make_flow("rq_spline", 2, num_layers=2, hidden=8, box=(target.low, target.high))
+    with pytest.raises(ValueError, match=r"context_curriculum=\(0.1, 10.0\) needs a contextual target, got 'gmm'"):
+        make_trainer(plain, envs.make_target("gmm"), TrainConfig(batch_size=8, context_curriculum=(0.1, 10)))
+    fields = {f: getattr(target, f) for f in ("name", "dim", "low", "high", "context_dim", "feature_dim", "feature_low",
+                                              "feature_high", "sample_context", "features", "reward", "evaluate",
+                                              "eval_contexts")}
+    no_anchor = envs.contextual.ContextualTarget(**fields)
+    with pytest.raises(ValueError, match="needs a context_anchor, and target 'gmm_rot' names none"):
+        _tiny_trainer(no_anchor, context_curriculum=(0.1, 10))
+    with pytest.raises(ValueError, match=r"context_anchor of gmm_rot must be finite of shape \(1,\), got"):
+        envs.contextual.ContextualTarget(**fields, context_anchor=np.zeros(2))
+    np.testing.assert_array_equal(target.context_anchor, [0.0])
