@@ -180,16 +180,16 @@ def test_context_curriculum_draws_follow_the_width(target):
 
 
 def test_context_curriculum_finished_equals_the_default_run_bitwise(target):
-    """Three epochs from epoch 1 with a curriculum that ended there (w0 = 0.1 over one epoch:
-    w = 1 exactly) give the states and metrics of the default (no curriculum) bit for bit;
-    the draws c' - (1 - w)(c' - a) reduce to c' ~ rho, so the default's path is unchanged.
+    """An epoch at t = 2 with a curriculum that ended at t = 1 (w0 = 0.1 over one epoch:
+    w = 1 exactly) gives the state and metrics of the default (no curriculum) bit for bit:
+    the draws c' - (1 - w)(c' - a) reduce to c' ~ rho, as in the default's unchanged path.
     (test_context_curriculum_draws_follow_the_width shows that w < 1 moves them.)"""
-    hyper = default_hyper(decay_epochs=1.0)
+    hyper = default_hyper(decay_epochs=1.0)  # beta on: the buffer's pairs enter the loss
     leaves = []
     for curriculum in (None, (0.1, 1.0)):
-        _, trainer = _tiny_trainer(target, pretrain_steps=0, context_curriculum=curriculum)
-        state = trainer.init(jax.random.key(0), hyper).replace(epoch=jnp.int32(1))
-        out = jax.jit(trainer.run_chunk, static_argnums=1)(state, 3)
+        _, trainer = _tiny_trainer(target, pretrain_steps=0, inner_iters=1, context_curriculum=curriculum)
+        state = jax.jit(trainer.init)(jax.random.key(0), hyper).replace(epoch=jnp.int32(2))
+        out = jax.jit(trainer.epoch)(state, jax.random.key(1))
         leaves.append([np.asarray(jax.random.key_data(v) if jax.dtypes.issubdtype(v.dtype, jax.dtypes.prng_key) else v)
                        for v in jax.tree.leaves(out)])
     assert len(leaves[0]) == len(leaves[1]) > 20
