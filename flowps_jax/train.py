@@ -37,6 +37,10 @@ the buffer holds pairs (x, e(c)) with their rewards, distances measured in the j
 box of x and e, and the loss draws fresh contexts for its batch and weights every
 buffer pair with its own context's density p(b_j | c_j). ``evaluate`` averages the
 target's yardsticks over its held-out contexts. Nothing changes for a plain target.
+With ``TrainConfig.context_curriculum`` = (w0, E) both draws of contexts (step 1 and the
+loss batch) become c' − (1 − w(t))(c' − a), c' ~ ρ, around the target's
+``context_anchor`` a, w(t) = w0 + (1 − w0)·min(1, t / E) computed from the traced epoch
+counter (``schedules.curriculum_schedule``): one program for every epoch.
 """
 
 from __future__ import annotations

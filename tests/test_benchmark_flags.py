@@ -1,4 +1,4 @@
-"""benchmarks/sweep.py and benchmarks/sensitivity.py: bad flags are one-line errors (exit 2), before any work.
+"""benchmarks/sweep.py, benchmarks/sensitivity.py and benchmarks/gmm_rot.py: bad flags are one-line errors (exit 2), before any work.
 
 The command lines of each script run in one interpreter (tests/cli_driver.py), each exactly as
 its own command line would."""
@@ -14,6 +14,11 @@ CASES = [
     ("benchmarks.sweep", ["--batch=0"], "sweep.py: error: --batch must be a positive integer, got 0"),
     ("benchmarks.sweep", ["--seeds=0"], "sweep.py: error: --seeds must be a positive integer, got 0"),
     ("benchmarks.sensitivity", ["--epochs=0"], "sensitivity.py: error: --epochs must be a positive integer, got 0"),
+    ("benchmarks.gmm_rot", ["--cond_curriculum=abc"], "gmm_rot.py: error: --cond_curriculum must be w0,epochs, got 'abc'"),
+    ("benchmarks.gmm_rot", ["--cond_curriculum=2,300"], "gmm_rot.py: error: --context_curriculum must be w0,epochs "
+     "with w0 in [0, 1] and epochs > 0, got (2.0, 300.0)"),
+    ("benchmarks.gmm_rot", ["--cond_without_curriculum"],
+     "gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum"),
 ]
 
 

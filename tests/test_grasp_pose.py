@@ -258,6 +258,7 @@ def test_grasp7_pose_target_on_the_host_backend_under_jit_and_vmap(reference):
     np.testing.assert_allclose(feats[:, 2] ** 2 + feats[:, 3] ** 2, 1.0, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(target.features(gm.DEFAULT_CONTEXT[None])),
                                [[0.0, 0.0, 1.0, 0.0]], atol=1e-6)
+    np.testing.assert_array_equal(target.context_anchor, gm.DEFAULT_CONTEXT)  # the curriculum's tray centre
     # evaluate at one pose is the pairs' evaluate with that pose broadcast
     one = jax.jit(target.evaluate)(jax.random.key(0), x, c[0])
     pairs = target.info["evaluate_pairs"](jax.random.key(0), x, np.tile(c[0], (7, 1)))
