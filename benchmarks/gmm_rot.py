@@ -8,7 +8,12 @@
 
 * conditional: the seeds of ``--seeds`` (one program) train p(x | c) on fresh contexts every
   epoch (``--cond_*`` settings); every ``--every`` epochs it is evaluated at the target's J
-  held-out contexts (``eval_contexts``, J = ``--contexts``), METHOD §6's yardsticks at each;
+  held-out contexts (``eval_contexts``, J = ``--contexts``), METHOD §6's yardsticks at each.
+  With ``--cond_curriculum=W0,E`` the conditional run draws its training angles from
+  U[0, 2 pi w(t)), w rising linearly from W0 to 1 over the first E epochs
+  (``TrainConfig.context_curriculum``); ``--cond_without_curriculum`` adds the same run
+  without it as a same-run baseline (record ``conditional_without_curriculum``), the two
+  programs taking turns every ``--every`` epochs;
 * baseline: the unconditional method (the README main job's settings, ``configs.MAIN_JOB``)
   trained separately at each of the first ``--baseline_contexts`` held-out contexts
   (``ContextualTarget.at(c)``, one program vmapped over the contexts), evaluated at its own
