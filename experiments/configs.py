@@ -109,8 +109,8 @@ class RunConfig:
     m_projection_from_start: bool = _f(False, "the M-projection weight beta from the first epoch (default: 0 until "
                                        "alpha's decay ends)")
     context_curriculum: Any = _f(None, "w0,epochs: contextual targets: training contexts c' - (1-w)(c' - a), c' ~ rho, "
-                                 "around the target's context_anchor a, the width w rising linearly from w0 to 1 over "
-                                 "the first epochs (default: c ~ rho throughout)", "floats")
+                                 "a the target's context_anchor, w rising linearly from w0 to 1 over that many "
+                                 "epochs (default: c ~ rho throughout)", "floats")
     # traced hyperparameters (Hyper)
     alpha_start: float = _f(0.9, "entropy weight at epoch 0")
     alpha_end: float = _f(0.5, "entropy weight after the decay")
