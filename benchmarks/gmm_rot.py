@@ -1,6 +1,7 @@
 """One conditional policy for every rotation of the gmm, against a policy trained per context.
 
-    python -m benchmarks.gmm_rot --out=benchmarks/results/gmm_rot_gpu       # the full run (GPU)
+    python -m benchmarks.gmm_rot --cond_curriculum=0.02,1500 --cond_without_curriculum \
+        --out=benchmarks/results/gmm_rot_gpu                                # the full run (GPU)
     python -m benchmarks.gmm_rot --quick --seeds=0 --baseline_contexts=2 --eval_samples=1000   # CPU check
 
 ``gmm_rot`` (envs/contextual.py, METHOD.md §9): q~(x | c) is the thesis's gmm rotated by c in
