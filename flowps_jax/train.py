@@ -198,6 +198,15 @@ def default_hyper(**overrides: ArrayLike) -> Hyper:
     return hyper
 
 
+def _finite_numbers(value: Any, length: int) -> Optional[tuple]:
+    """value as a tuple of ``length`` floats when it is a tuple or list of that many finite
+    real numbers (bools excluded), else None."""
+    items = tuple(value) if isinstance(value, (tuple, list)) else ()
+    ok = len(items) == length and all(isinstance(v, (int, float, np.integer, np.floating))
+                                      and not isinstance(v, bool) and np.isfinite(v) for v in items)
+    return tuple(float(v) for v in items) if ok else None
+
+
 def check_flow_lr_decay(value: Any) -> Optional[tuple]:
     """``TrainConfig.flow_lr_decay`` as a tuple of floats (None stays None).
 
@@ -205,13 +214,11 @@ def check_flow_lr_decay(value: Any) -> Optional[tuple]:
     """
     if value is None:
         return None
-    decay = tuple(value) if isinstance(value, (tuple, list)) else ()
-    ok = len(decay) == 3 and all(isinstance(v, (int, float, np.integer, np.floating))
-                                 and not isinstance(v, bool) and np.isfinite(v) for v in decay)
-    if not (ok and decay[0] >= 0 and decay[1] > 0 and 0 < decay[2] <= 1):
+    decay = _finite_numbers(value, 3)
+    if decay is None or not (decay[0] >= 0 and decay[1] > 0 and 0 < decay[2] <= 1):
         raise ValueError("TrainConfig.flow_lr_decay must be (start >= 0, length > 0, factor in (0, 1]) "
                          f"or None, got {value!r}")
-    return tuple(float(v) for v in decay)
+    return decay
 
 
 def check_reward_temperature(value: Any) -> Optional[tuple]:
@@ -221,13 +228,11 @@ def check_reward_temperature(value: Any) -> Optional[tuple]:
     """
     if value is None:
         return None
-    temp = tuple(value) if isinstance(value, (tuple, list)) else ()
-    ok = len(temp) == 3 and all(isinstance(v, (int, float, np.integer, np.floating))
-                                and not isinstance(v, bool) and np.isfinite(v) for v in temp)
-    if not (ok and temp[0] >= 1 and temp[1] >= 0 and temp[2] > 0):
+    temp = _finite_numbers(value, 3)
+    if temp is None or not (temp[0] >= 1 and temp[1] >= 0 and temp[2] > 0):
         raise ValueError("TrainConfig.reward_temperature must be (T0 >= 1, start >= 0, length > 0) "
                          f"or None, got {value!r}")
-    return tuple(float(v) for v in temp)
+    return temp
 
 
 def check_context_curriculum(value: Any) -> Optional[tuple]:
@@ -237,13 +242,11 @@ def check_context_curriculum(value: Any) -> Optional[tuple]:
     """
     if value is None:
         return None
-    curr = tuple(value) if isinstance(value, (tuple, list)) else ()
-    ok = len(curr) == 2 and all(isinstance(v, (int, float, np.integer, np.floating))
-                                and not isinstance(v, bool) and np.isfinite(v) for v in curr)
-    if not (ok and 0 <= curr[0] <= 1 and curr[1] > 0):
+    curr = _finite_numbers(value, 2)
+    if curr is None or not (0 <= curr[0] <= 1 and curr[1] > 0):
         raise ValueError("TrainConfig.context_curriculum must be (w0 in [0, 1], epochs > 0) "
                          f"or None, got {value!r}")
-    return tuple(float(v) for v in curr)
+    return curr
 
 
 @dataclasses.dataclass(frozen=True)
