@@ -7,6 +7,8 @@ recomputed by hand from per-pair densities. Tiny flows and batches, everything j
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -160,10 +162,7 @@ def test_context_curriculum_draws_follow_the_width(target):
     reward_mean are step 1's largest and mean context; with the exact reward in the loss,
     -alpha * entropy - i_projection is the loss batch's mean context. The epoch counter is
     traced, so one jitted epoch serves every t."""
-    angle = envs.contextual.ContextualTarget(**{**{f: getattr(target, f) for f in (
-        "name", "dim", "low", "high", "context_dim", "feature_dim", "feature_low", "feature_high",
-        "sample_context", "features", "evaluate", "eval_contexts", "info", "context_anchor")},
-        "reward": lambda x, c: jnp.asarray(c, jnp.float32)[..., 0] + 0.0 * x[..., 0]})
+    angle = dataclasses.replace(target, reward=lambda x, c: jnp.asarray(c, jnp.float32)[..., 0] + 0.0 * x[..., 0])
     w0, length = 0.05, 40.0
     _, trainer = _tiny_trainer(angle, batch_size=512, exact_reward_gradient=True, pretrain_steps=0,
                                context_curriculum=(w0, length))
@@ -204,12 +203,9 @@ def test_context_curriculum_errors(target):
     plain = make_flow("rq_spline", 2, num_layers=2, hidden=8, box=(target.low, target.high))
     with pytest.raises(ValueError, match=r"context_curriculum=\(0.1, 10.0\) needs a contextual target, got 'gmm'"):
         make_trainer(plain, envs.make_target("gmm"), TrainConfig(batch_size=8, context_curriculum=(0.1, 10)))
-    fields = {f: getattr(target, f) for f in ("name", "dim", "low", "high", "context_dim", "feature_dim", "feature_low",
-                                              "feature_high", "sample_context", "features", "reward", "evaluate",
-                                              "eval_contexts")}
-    no_anchor = envs.contextual.ContextualTarget(**fields)
+    no_anchor = dataclasses.replace(target, context_anchor=None)
     with pytest.raises(ValueError, match="needs a context_anchor, and target 'gmm_rot' names none"):
         _tiny_trainer(no_anchor, context_curriculum=(0.1, 10))
     with pytest.raises(ValueError, match=r"context_anchor of gmm_rot must be finite of shape \(1,\), got"):
-        envs.contextual.ContextualTarget(**fields, context_anchor=np.zeros(2))
+        dataclasses.replace(target, context_anchor=np.zeros(2))
     np.testing.assert_array_equal(target.context_anchor, [0.0])
