@@ -75,7 +75,6 @@ def env(tmp_path_factory):
     e.update(PYTHONPATH=ROOT + os.pathsep + e.get("PYTHONPATH", ""), JAX_PLATFORMS="cpu",
              JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
              JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    e.pop("XLA_FLAGS", None)
     return e
 
 
@@ -88,7 +87,7 @@ def _python(code, args, env):
 
 def test_sharded_grid_equals_sequential_runs(tmp_path, env):
     out = tmp_path / "sweep"
-    report = _python(_SHARDED, [str(out)], dict(env, XLA_FLAGS="--xla_force_host_platform_device_count=3"))
+    report = _python(_SHARDED, [str(out)], dict(env, XLA_FLAGS=f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=3".strip()))
     assert report["devices"] == 3
     check = _python(_SEQUENTIAL, [str(out)], env)
     assert check["devices"] == 1
