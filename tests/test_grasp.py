@@ -17,6 +17,7 @@ from envs import grasp
 from envs import grasp_geometry as gg
 from envs import grasp_model as gm
 from envs.grasp_reference import ReferenceRunner
+from tests.jaxpr_calls import jit_call_input_shapes
 
 BATCH = 8
 PI = math.pi
@@ -162,8 +163,10 @@ def test_compiles_once_per_batch_size(rollout, hand_cases):
 def test_vmapped_rollout_is_one_flat_batch(rollout):
     """Seeds vmapped over the rollout (a sweep) trace it as one batch of seeds x attempts."""
     x = jnp.asarray(CASES).reshape(2, 4, 7)
+    program = jax.make_jaxpr(jax.vmap(rollout))(x)
+    assert jit_call_input_shapes(program, "batch") == [((8, 7),)]  # one call, the flat batch
+    assert all(len(shape) == 2 for shape in rollout.traced_shapes)  # never batched op by op
     out = jax.eval_shape(jax.vmap(rollout), x)
-    assert rollout.traced_shapes[-1] == (8, 7)
     assert out[0].shape == (2, 4) and out[2]["brick_pos"].shape == (2, 4, 3)
 
 

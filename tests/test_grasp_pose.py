@@ -17,6 +17,7 @@ from envs import grasp
 from envs import grasp_geometry as gg
 from envs import grasp_model as gm
 from envs.grasp_reference import ReferenceRunner
+from tests.jaxpr_calls import jit_call_input_shapes
 
 BATCH = 8
 PI = math.pi
@@ -122,11 +123,13 @@ def test_vmapped_pose_rollout_is_one_flat_batch(pose_rollout):
     poses vmapped too or shared."""
     x = jnp.asarray(RELATIVE).reshape(2, 4, 7)
     c = jnp.asarray(np.nan_to_num(POSES)).reshape(2, 4, 3)
-    out = jax.eval_shape(jax.vmap(pose_rollout), x, c)
-    assert pose_rollout.traced_shapes[-1] == (8, 10)
-    assert out[0].shape == (2, 4) and out[2]["brick_pos"].shape == (2, 4, 3)
-    out = jax.eval_shape(jax.vmap(pose_rollout, in_axes=(0, None)), x, c[0])
-    assert pose_rollout.traced_shapes[-1] == (8, 10) and out[1].shape == (2, 4)
+    for in_axes, poses in ((0, c), ((0, None), c[0])):
+        vmapped = jax.vmap(pose_rollout, in_axes=in_axes)
+        program = jax.make_jaxpr(vmapped)(x, poses)
+        assert jit_call_input_shapes(program, "batch") == [((8, 10),)], in_axes  # one flat call
+        out = jax.eval_shape(vmapped, x, poses)
+        assert out[0].shape == (2, 4) and out[2]["brick_pos"].shape == (2, 4, 3)
+    assert all(len(shape) == 2 for shape in pose_rollout.traced_shapes)  # never batched op by op
 
 
 def test_the_same_relative_grasp_works_at_every_pose(reference):
