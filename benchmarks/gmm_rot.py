@@ -76,6 +76,10 @@ flags.DEFINE_string("cond_curriculum", "", "conditional: the context curriculum 
 flags.DEFINE_boolean("cond_without_curriculum", False, "with --cond_curriculum: also train the conditional run without "
                      "it, in the same invocation (the same-run baseline; its record is 'conditional_without_curriculum')")
 flags.DEFINE_integer("quick_epochs", 500, "epochs of both runs under --quick")
+flags.DEFINE_integer("quick_buffer", 512, "conditional: buffer size (pairs) under --quick")
+flags.DEFINE_boolean("cond_reference", False, "also train the conditional run with the buffer's flag defaults "
+                     "(--quick_buffer / --cond_buffer, --cond_radius and --cond_beta at their defaults), in the same "
+                     "invocation: the same-run baseline of a change to them (its record is 'conditional_reference')")
 flags.DEFINE_integer("baseline_epochs", 1000, "baseline: epochs per context (main job: 1,000)")
 flags.DEFINE_boolean("conditional", True, "train the conditional run (--noconditional: the baseline alone)")
 flags.DEFINE_boolean("quick", False, "CPU check: 500 epochs of 500 for both runs, the conditional's flow of "
@@ -89,13 +93,13 @@ def _cond_config(quick: bool) -> configs.RunConfig:
     surrogate and buffer (the pairs spread over the context circle)."""
     if quick:
         over = dict(epochs=FLAGS.quick_epochs, batch=500, decay_epochs=200.0, hidden=64, num_layers=8,
-                    surrogate_hidden=(128, 128), buffer_size=512)
+                    surrogate_hidden=(128, 128), buffer_size=FLAGS.quick_buffer)
     else:
         over = dict(epochs=FLAGS.cond_epochs, batch=FLAGS.cond_batch, decay_epochs=FLAGS.cond_decay_epochs,
                     hidden=FLAGS.cond_hidden, num_layers=FLAGS.cond_layers,
                     surrogate_hidden=tuple(int(v) for v in FLAGS.cond_surrogate.split(",")),
                     buffer_size=FLAGS.cond_buffer)
-    p_c = float(np.exp(-0.5 * FLAGS.cond_radius**2) / np.sqrt(2.0 * np.pi))
+    p_c = configs._pc_of_radius(FLAGS.cond_radius)
     curriculum = None
     if FLAGS.cond_curriculum.strip():
         try:
@@ -219,9 +223,10 @@ def main(argv):
         print(f"gmm_rot.py: error: need --contexts >= 1, --every >= 1 and 0 <= --baseline_contexts <= --contexts, "
               f"got {FLAGS.contexts}, {FLAGS.every}, {FLAGS.baseline_contexts}", file=sys.stderr)
         return 2
-    if FLAGS.quick_epochs < 1:
-        print(f"gmm_rot.py: error: --quick_epochs must be >= 1, got {FLAGS.quick_epochs}", file=sys.stderr)
-        return 2
+    for name in ("quick_epochs", "quick_buffer"):
+        if FLAGS[name].value < 1:
+            print(f"gmm_rot.py: error: --{name} must be >= 1, got {FLAGS[name].value}", file=sys.stderr)
+            return 2
     try:
         cfg = _cond_config(FLAGS.quick)
     except configs.ConfigError as err:
@@ -229,6 +234,11 @@ def main(argv):
         return 2
     if FLAGS.cond_without_curriculum and cfg.context_curriculum is None:
         print("gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum", file=sys.stderr)
+        return 2
+    buffer_flags = ("quick_buffer" if FLAGS.quick else "cond_buffer", "cond_radius", "cond_beta")
+    if FLAGS.cond_reference and all(FLAGS[name].using_default_value for name in buffer_flags):
+        print(f"gmm_rot.py: error: --cond_reference needs one of --{', --'.join(buffer_flags)} away from its default",
+              file=sys.stderr)
         return 2
     os.makedirs(FLAGS.out, exist_ok=True)
     base_epochs = 500 if FLAGS.quick else FLAGS.baseline_epochs
@@ -240,6 +250,10 @@ def main(argv):
     runs = {"conditional": cfg} if FLAGS.conditional else {}
     if FLAGS.conditional and FLAGS.cond_without_curriculum:
         runs["conditional_without_curriculum"] = cfg.replace(context_curriculum=None)
+    if FLAGS.conditional and FLAGS.cond_reference:
+        defaults = {name: FLAGS[name].default for name in buffer_flags}
+        runs["conditional_reference"] = cfg.replace(buffer_size=defaults[buffer_flags[0]], beta=defaults["cond_beta"],
+                                                    p_c=configs._pc_of_radius(defaults["cond_radius"]))
     # The conditional runs take turns every --every epochs (the same load on each); every
     # record is written as it comes, so a run cut short keeps its curve so far.
     pending = {name: run_conditional(c, seeds, FLAGS.every, FLAGS.eval_samples, log, name) for name, c in runs.items()}
@@ -275,7 +289,7 @@ def table(result) -> str:
     """Markdown summary of a gmm_rot.json record."""
     lines = ["| run | coverage (mean / min over contexts) | precision (mean / min) | contexts at goal | "
              "evaluations | to goal (mean) | to goal (every context) |", "|---|---|---|---|---|---|---|"]
-    for name in ("conditional", "conditional_without_curriculum"):
+    for name in ("conditional", "conditional_without_curriculum", "conditional_reference"):
         for r in result.get(name, {}).get("rows", []):
             j = len(result[name]["curve"][-1]["coverage_per_context"][0])
             label = name.replace("_", " ")
