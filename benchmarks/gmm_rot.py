@@ -14,7 +14,10 @@
   U[0, 2 pi w(t)), w rising linearly from W0 to 1 over the first E epochs
   (``TrainConfig.context_curriculum``); ``--cond_without_curriculum`` adds the same run
   without it as a same-run baseline (record ``conditional_without_curriculum``), the two
-  programs taking turns every ``--every`` epochs;
+  programs taking turns every ``--every`` epochs; ``--cond_reference`` adds, in the same way,
+  the run with the buffer's flags (``--quick_buffer`` or ``--cond_buffer``, ``--cond_radius``,
+  ``--cond_beta``) at their defaults (record ``conditional_reference``), the same-run baseline
+  of a change to them;
 * baseline: the unconditional method (the README main job's settings, ``configs.MAIN_JOB``)
   trained separately at each of the first ``--baseline_contexts`` held-out contexts
   (``ContextualTarget.at(c)``, one program vmapped over the contexts), evaluated at its own
