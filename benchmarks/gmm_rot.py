@@ -102,7 +102,7 @@ def _cond_config(quick: bool) -> configs.RunConfig:
                     hidden=FLAGS.cond_hidden, num_layers=FLAGS.cond_layers,
                     surrogate_hidden=tuple(int(v) for v in FLAGS.cond_surrogate.split(",")),
                     buffer_size=FLAGS.cond_buffer)
-    p_c = configs._pc_of_radius(FLAGS.cond_radius)
+    p_c = configs.pc_of_radius(FLAGS.cond_radius)
     curriculum = None
     if FLAGS.cond_curriculum.strip():
         try:
@@ -256,7 +256,7 @@ def main(argv):
     if FLAGS.conditional and FLAGS.cond_reference:
         defaults = {name: FLAGS[name].default for name in buffer_flags}
         runs["conditional_reference"] = cfg.replace(buffer_size=defaults[buffer_flags[0]], beta=defaults["cond_beta"],
-                                                    p_c=configs._pc_of_radius(defaults["cond_radius"]))
+                                                    p_c=configs.pc_of_radius(defaults["cond_radius"]))
     # The conditional runs take turns every --every epochs (the same load on each); every
     # record is written as it comes, so a run cut short keeps its curve so far.
     pending = {name: run_conditional(c, seeds, FLAGS.every, FLAGS.eval_samples, log, name) for name, c in runs.items()}

@@ -59,12 +59,12 @@ HYPER_FIELDS = ("alpha_start", "alpha_end", "decay_epochs", "beta", "p_c", "flow
 RUN_CONTROL = ("epochs", "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
 
 
-def _pc_of_radius(radius: float) -> float:
+def pc_of_radius(radius: float) -> float:
     """p_c = phi(radius): duplicates closer than ``radius`` in the box normalised to [-1, 1]^D."""
     return float(np.exp(-0.5 * radius**2) / np.sqrt(2.0 * np.pi))
 
 
-_PC_DEFAULT = _pc_of_radius(0.05)
+_PC_DEFAULT = pc_of_radius(0.05)
 
 
 def _f(default, help_text, kind=None):
@@ -156,7 +156,7 @@ class RunConfig:
 # to 1/20 kept that seed (0.90) but cost precision on two others (0.92 and 0.88 instead of 0.95, 0.91).
 MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
     num_layers=8, num_bins=16, surrogate_hidden=(128, 128), unscale=True, tempered_weights=True,
-    beta=20.0, p_c=_pc_of_radius(0.01), batch=500, decay_epochs=400.0, epochs=1000))
+    beta=20.0, p_c=pc_of_radius(0.01), batch=500, decay_epochs=400.0, epochs=1000))
 
 _POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "buffer_size", "actions_per_context",
              "epochs",
