@@ -93,11 +93,11 @@ class GraspRollout:
         self.models = models
         self.merge_vmap = True
         self._batch_fn = fn
-        # the merged batch is a jitted call, so a batch size traced before (the plain call,
-        # another vmap) is not traced again under a vmap
-        self._merged_fn = merge_vmap_axes(jax.jit(fn))
-        self._merged_jit = jax.jit(self._merged_fn)
         self._nested_jit = jax.jit(fn)
+        # the merged batch is this jitted call, so a batch size traced before (the plain call,
+        # another vmap) is not traced again under a vmap
+        self._merged_fn = merge_vmap_axes(self._nested_jit)
+        self._merged_jit = jax.jit(self._merged_fn)
         self._traces = 0
         self.traced_shapes: list[tuple[int, ...]] = []
 

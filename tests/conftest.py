@@ -28,9 +28,10 @@ keeps it; the flag names an XLA:CPU option and leaves a GPU backend alone.
 Shared helpers: tests/cli_driver.py runs many command lines of one script in one
 interpreter (``drive``), so a test of many bad flags pays for one JAX import, not one per
 line; tests/jaxpr_calls.py lists the jitted calls inside a traced program (what a vmapped
-rollout calls, at which shapes). The suite has to stay fast on a 2-core CPU machine (README's test command): a test
-shares compiled programs through module-scoped fixtures (one trainer, one jitted chunk per
-configuration, reused by every case and test that runs that configuration).
+rollout calls, at which shapes). The suite has to stay fast on a 2-core CPU machine (README's
+test command): a test shares compiled programs through module-scoped fixtures (one trainer,
+one jitted chunk per configuration, reused by every case and test that runs that
+configuration).
 """
 
 import atexit

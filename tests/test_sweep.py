@@ -87,7 +87,8 @@ def _python(code, args, env):
 
 def test_sharded_grid_equals_sequential_runs(tmp_path, env):
     out = tmp_path / "sweep"
-    report = _python(_SHARDED, [str(out)], dict(env, XLA_FLAGS=f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=3".strip()))
+    three = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=3".strip()
+    report = _python(_SHARDED, [str(out)], dict(env, XLA_FLAGS=three))
     assert report["devices"] == 3
     check = _python(_SEQUENTIAL, [str(out)], env)
     assert check["devices"] == 1
