@@ -108,6 +108,8 @@ class RunConfig:
     actions_per_context: int = _f(1, "contextual targets: actions drawn per context each epoch (batch/actions contexts)")
     m_projection_from_start: bool = _f(False, "the M-projection weight beta from the first epoch (default: 0 until "
                                        "alpha's decay ends)")
+    beta_ramp: Any = _f(None, "f0,length: the M-projection weight rises geometrically from f0*beta to beta over "
+                        "that many epochs once it switches on (default: beta at once)", "floats")
     context_curriculum: Any = _f(None, "w0,epochs: contextual targets: training contexts c' - (1-w)(c' - a), c' ~ rho, "
                                  "a the target's context_anchor, w rising linearly from w0 to 1 over that many "
                                  "epochs (default: c ~ rho throughout)", "floats")
@@ -183,7 +185,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     """
     from envs import TARGET_NAMES
     from flowps_jax.flows import FLOW_KINDS
-    from flowps_jax.train import check_context_curriculum, check_flow_lr_decay, check_hyper, check_reward_temperature
+    from flowps_jax.train import (check_beta_ramp, check_context_curriculum, check_flow_lr_decay, check_hyper,
+                                  check_reward_temperature)
 
     if cfg.target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {cfg.target!r}; choose one of {', '.join(TARGET_NAMES)}")
@@ -221,6 +224,11 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("--reward_temperature must be T0,start,length with T0 >= 1, start >= 0 and "
                           f"length > 0, got {cfg.reward_temperature!r}") from None
     try:
+        ramp = check_beta_ramp(cfg.beta_ramp)
+    except ValueError:
+        raise ConfigError("--beta_ramp must be f0,length with f0 in (0, 1] and length > 0, "
+                          f"got {cfg.beta_ramp!r}") from None
+    try:
         curriculum = check_context_curriculum(cfg.context_curriculum)
     except ValueError:
         raise ConfigError("--context_curriculum must be w0,epochs with w0 in [0, 1] and epochs > 0, "
@@ -238,7 +246,7 @@ def validate(cfg: RunConfig) -> RunConfig:
         box = dict(box_low=low, box_high=high)
     return dataclasses.replace(cfg, target_kwargs=_kwargs(cfg.target_kwargs), surrogate_hidden=tuple(
         int(h) for h in hidden), flow_lr_decay=decay, reward_temperature=temperature,
-        context_curriculum=curriculum, **box)
+        context_curriculum=curriculum, beta_ramp=ramp, **box)
 
 
 def saved_identity(saved: Mapping[str, Any]) -> dict:
@@ -262,7 +270,7 @@ def from_dict(d: Mapping[str, Any]) -> RunConfig:
     d = dict(d)
     if "surrogate_hidden" in d:
         d["surrogate_hidden"] = tuple(d["surrogate_hidden"])
-    for k in ("box_low", "box_high", "flow_lr_decay", "reward_temperature", "context_curriculum"):
+    for k in ("box_low", "box_high", "flow_lr_decay", "reward_temperature", "context_curriculum", "beta_ramp"):
         if d.get(k) is not None:
             d[k] = tuple(d[k])
     return validate(RunConfig(**d))
@@ -367,7 +375,7 @@ def train_config(cfg: RunConfig, **overrides):
               pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights,
               flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context,
               reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
-              context_curriculum=cfg.context_curriculum)
+              context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp)
     kw.update(overrides)
     return TrainConfig(**kw)
 

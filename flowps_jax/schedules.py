@@ -9,6 +9,12 @@ and the M-projection weight is switched on once α has stopped falling:
 
     β(t) = 0  if t < E_dec,   β  otherwise.
 
+With a β ramp (a project option, ``TrainConfig.beta_ramp`` = (f_0, E_β)) the weight
+instead rises geometrically from f_0·β to β over the E_β epochs after it switches on at t_0
+(t_0 = E_dec, or 0 when the M-projection acts from the first epoch):
+
+    β(t) = β · f_0 ^ (1 − clip((t − t_0) / E_β, 0, 1))   for t ≥ t_0.
+
 The reward temperature (a project option, ``TrainConfig.reward_temperature``) falls
 geometrically from T_0 to 1 between epochs E_0 and E_0 + E_T:
 
@@ -30,7 +36,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-__all__ = ["alpha_schedule", "beta_schedule", "curriculum_schedule", "temperature_schedule"]
+__all__ = ["alpha_schedule", "beta_ramp_factor", "beta_schedule", "curriculum_schedule", "temperature_schedule"]
 
 
 def alpha_schedule(
@@ -64,6 +70,18 @@ def beta_schedule(epoch: ArrayLike, beta: ArrayLike, decay_epochs: ArrayLike) ->
     t = jnp.asarray(epoch, jnp.float32)
     e_dec = jnp.asarray(decay_epochs, jnp.float32)
     return jnp.where(t < e_dec, 0.0, jnp.asarray(beta, jnp.float32))
+
+
+def beta_ramp_factor(epoch: ArrayLike, start: ArrayLike, start_factor: ArrayLike, length: ArrayLike) -> jnp.ndarray:
+    """The β ramp's factor f_0 ^ (1 − clip((t − t_0) / E_β, 0, 1)): f_0 until t_0, 1 from t_0 + E_β.
+
+    A geometric rise spends equal epochs on every factor of β, as the reward temperature
+    does on every decade of T. Multiplies ``beta_schedule`` (or the constant β); returns a
+    float32 scalar.
+    """
+    t = jnp.asarray(epoch, jnp.float32)
+    frac = jnp.clip((t - jnp.asarray(start, jnp.float32)) / jnp.asarray(length, jnp.float32), 0.0, 1.0)
+    return jnp.asarray(start_factor, jnp.float32) ** (1.0 - frac)
 
 
 def temperature_schedule(epoch: ArrayLike, start_temperature: ArrayLike, start: ArrayLike,

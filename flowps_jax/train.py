@@ -58,7 +58,7 @@ from jax.typing import ArrayLike
 from flowps_jax.buffer import PC_MAX, BufferState, make_buffer, pc_from_radius, radius_from_pc
 from flowps_jax.losses import policy_loss
 from flowps_jax.pretrain import pretrain_uniform
-from flowps_jax.schedules import alpha_schedule, beta_schedule, curriculum_schedule, temperature_schedule
+from flowps_jax.schedules import alpha_schedule, beta_ramp_factor, beta_schedule, curriculum_schedule, temperature_schedule
 from flowps_jax.surrogate import ACTIVATIONS, make_surrogate, scale_rewards
 
 __all__ = [
@@ -67,6 +67,7 @@ __all__ = [
     "HYPER_RULES",
     "check_hyper",
     "check_flow_lr_decay",
+    "check_beta_ramp",
     "check_reward_temperature",
     "check_context_curriculum",
     "TrainConfig",
@@ -235,6 +236,20 @@ def check_reward_temperature(value: Any) -> Optional[tuple]:
     return temp
 
 
+def check_beta_ramp(value: Any) -> Optional[tuple]:
+    """``TrainConfig.beta_ramp`` as a tuple of floats (None stays None).
+
+    Raises ValueError unless it is (start_factor in (0, 1], length > 0).
+    """
+    if value is None:
+        return None
+    ramp = _finite_numbers(value, 2)
+    if ramp is None or not (0 < ramp[0] <= 1 and ramp[1] > 0):
+        raise ValueError("TrainConfig.beta_ramp must be (start_factor in (0, 1], length > 0) "
+                         f"or None, got {value!r}")
+    return ramp
+
+
 def check_context_curriculum(value: Any) -> Optional[tuple]:
     """``TrainConfig.context_curriculum`` as a tuple of floats (None stays None).
 
@@ -283,6 +298,12 @@ class TrainConfig:
       ends (project option, METHOD.md §9: meant to let the buffer act before the
       I-projection concentrates the policy; on gmm_rot it does not help while the
       conditional flow stalls, benchmarks/contexts.md).
+    beta_ramp: None (β(t) steps from 0 to β) or (start_factor, length): once the
+      M-projection switches on (epoch E_dec, or 0 with ``m_projection_from_start``) its
+      weight rises geometrically from start_factor·β to β over ``length`` epochs,
+      β(t) = β · start_factor^(1 − clip((t − t_0) / length, 0, 1)) (project option,
+      METHOD.md §9: a weak pull while the buffer's importance weights sit on a few
+      entries, the full one once they have spread).
     reward_temperature: None (T = 1) or (T0, start, length): the loss uses c·f / T(t)
       and the importance weights r / (T(t)·τ), with T(t) = T0^(1 − clip((t − start) /
       length, 0, 1)) falling geometrically from T0 to 1 (project option).  For fixed α
@@ -326,6 +347,7 @@ class TrainConfig:
     reward_temperature: Optional[tuple] = None
     m_projection_from_start: bool = False
     context_curriculum: Optional[tuple] = None
+    beta_ramp: Optional[tuple] = None
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -364,6 +386,7 @@ class TrainConfig:
         object.__setattr__(self, "flow_lr_decay", check_flow_lr_decay(self.flow_lr_decay))
         object.__setattr__(self, "reward_temperature", check_reward_temperature(self.reward_temperature))
         object.__setattr__(self, "context_curriculum", check_context_curriculum(self.context_curriculum))
+        object.__setattr__(self, "beta_ramp", check_beta_ramp(self.beta_ramp))
 
 
 @flax.struct.dataclass
@@ -499,10 +522,16 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         return jnp.float32(factor) ** frac
 
     def m_projection_weight(epoch_index, hyper):
-        """β(t): ``beta_schedule``, or β throughout with ``config.m_projection_from_start``."""
+        """β(t): ``beta_schedule``, or β throughout with ``config.m_projection_from_start``;
+        times ``beta_ramp_factor`` with ``config.beta_ramp``."""
         if config.m_projection_from_start:
-            return jnp.asarray(hyper.beta, jnp.float32)
-        return beta_schedule(epoch_index, hyper.beta, hyper.decay_epochs)
+            beta, start = jnp.asarray(hyper.beta, jnp.float32), 0.0
+        else:
+            beta, start = beta_schedule(epoch_index, hyper.beta, hyper.decay_epochs), hyper.decay_epochs
+        if config.beta_ramp is None:
+            return beta
+        start_factor, length = config.beta_ramp
+        return beta * beta_ramp_factor(epoch_index, start, start_factor, length)
 
     def reward_temperature(epoch_index):
         """T(t) of ``config.reward_temperature`` (1 without it)."""

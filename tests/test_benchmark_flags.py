@@ -21,7 +21,11 @@ CASES = [
      "gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum"),
     ("benchmarks.gmm_rot", ["--quick", "--quick_buffer=0"], "gmm_rot.py: error: --quick_buffer must be >= 1, got 0"),
     ("benchmarks.gmm_rot", ["--quick", "--cond_reference", "--cond_buffer=2048"],
-     "gmm_rot.py: error: --cond_reference needs one of --quick_buffer, --cond_radius, --cond_beta away from its default"),
+     "gmm_rot.py: error: --cond_reference needs one of --quick_buffer, --cond_radius, --cond_beta, --cond_beta_ramp "
+     "away from its default"),
+    ("benchmarks.gmm_rot", ["--cond_beta_ramp=0.1"], "gmm_rot.py: error: --beta_ramp must be f0,length with f0 in (0, 1] "
+     "and length > 0, got (0.1,)"),
+    ("benchmarks.gmm_rot", ["--cond_beta_ramp=x,3"], "gmm_rot.py: error: --cond_beta_ramp must be f0,length, got 'x,3'"),
 ]
 
 

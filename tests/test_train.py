@@ -10,7 +10,7 @@ import pytest
 import envs
 from flowps_jax.buffer import pc_from_radius
 from flowps_jax.flows import make_flow
-from flowps_jax.schedules import alpha_schedule, beta_schedule, temperature_schedule
+from flowps_jax.schedules import alpha_schedule, beta_ramp_factor, beta_schedule, temperature_schedule
 from flowps_jax.surrogate import make_surrogate, scale_rewards
 from flowps_jax.train import (
     Hyper,
@@ -35,6 +35,11 @@ def test_schedules_against_closed_form():
     np.testing.assert_allclose(jax.jit(beta_schedule)(0, 1.0, 0.0), 1.0)
     grid = jax.jit(jax.vmap(alpha_schedule, (None, None, None, 0)))(4, 1.0, 0.5, jnp.array([4.0, 8.0, 16.0]))
     np.testing.assert_allclose(grid, [0.5, 0.75, 0.875], rtol=1e-6)
+    # the beta ramp: f0 until its start, f0^(1 - (t - t0)/E) during it, 1 after it
+    f = jax.jit(jax.vmap(beta_ramp_factor, (0, None, None, None)))(epochs, 3.0, 0.1, 4.0)
+    frac = np.clip((np.arange(12) - 3.0) / 4.0, 0.0, 1.0)
+    np.testing.assert_allclose(f, 0.1 ** (1.0 - frac), rtol=1e-6)
+    assert float(f[0]) == pytest.approx(0.1) and float(f[7]) == 1.0
 
 
 def test_scale_rewards_rule():
@@ -248,6 +253,23 @@ def test_m_projection_from_start_sets_beta_during_the_alpha_ramp(gmm_run):
     for a, b in zip(jax.tree.leaves(run_early(no_ramp, _CHUNK)[0].flow_params),
                     jax.tree.leaves(run(no_ramp, _CHUNK)[0].flow_params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_beta_ramp_rises_geometrically_from_where_the_m_projection_starts(gmm_run):
+    """beta_ramp = (f0, E): β(t) = β·f0^(1 − clip((t − t0)/E, 0, 1)) from t0 = 0 (with
+    m_projection_from_start) in the epoch metrics and in ``evaluate``; bad values are refused."""
+    target, _, _, init = gmm_run
+    for bad in ((0.0, 5.0), (1.5, 5.0), (0.5, 0.0), (0.5,), (0.5, float("inf")), "0.5,5"):
+        with pytest.raises(ValueError, match="beta_ramp"):
+            TrainConfig(beta_ramp=bad)
+    assert TrainConfig(beta_ramp=[0.5, 5]).beta_ramp == (0.5, 5.0)
+    ramped = make_trainer(_small_flow(target), target,
+                          dataclasses.replace(_CFG, m_projection_from_start=True, beta_ramp=(0.25, 2.0)))
+    state = init(jax.random.key(7), default_hyper(**dict(_HYPER, beta=2.0)))
+    s_ramp, m_ramp = jax.jit(ramped.run_chunk, static_argnums=1)(state, _CHUNK)
+    np.testing.assert_allclose(np.asarray(m_ramp["beta"]), [0.5, 1.0, 2.0, 2.0], rtol=1e-6)
+    assert _finite_tree(s_ramp.flow_params)
+    assert float(jax.jit(ramped.evaluate, static_argnums=2)(s_ramp, jax.random.key(1), 64)["beta"]) == 2.0
 
 
 def test_short_gmm_run_beats_the_uniform_policy(gmm_run):
