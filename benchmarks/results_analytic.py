@@ -157,7 +157,10 @@ _PLANAR7 = Experiment(
 # fixed point (the reward's standard deviation scales with it). `unscale` uses the reward's own scale
 # (s·f ≈ r) from the start; `anneal` adds the reward temperature T falling geometrically from T0 to 1
 # over the first 60 % of the run (TrainConfig.reward_temperature), so the policy follows
-# q̃^(1/T) down from a target that is wide at the box's scale.
+# q̃^(1/T) down from a target that is wide at the box's scale. `alpha05` keeps the σ-scaling
+# with α = 0.5 throughout: the target a policy of tip spread δ sees then has spread √α·δ, so each
+# fit sharpens the policy by √2 until std(r) falls to the scale of the posterior's own (about 2;
+# there α·s ≈ 1 aims at q̃ itself) — a temperature that falls as fast as the flow can follow.
 _VIPS_COLUMNS = ("near_goal_share", "goals_covered", "tip_distance_median", "mmd2", "mmd2_ref_ref")
 _VIPS_CONFIG = dict(_COMMON, pretrain_steps=500)
 _VIPS_ANNEAL = Variant("anneal", config=dict(unscale=True, reward_temperature=(1e5, 0.0, 3000.0)))
@@ -168,7 +171,8 @@ _VIPS = Experiment(
     target_kwargs=dict(n_links=10, goals="four"), flow=dict(_SPLINE, **_BIG), config=_VIPS_CONFIG,
     hyper=dict(alpha_start=1.0, alpha_end=1.0, decay_epochs=500.0, beta=1.0),
     variants=(Variant("method"), Variant("unscale", config=dict(unscale=True)), _VIPS_ANNEAL,
-              _with(_VIPS_ANNEAL, "anneal_beta0", hyper=dict(beta=0.0))),
+              _with(_VIPS_ANNEAL, "anneal_beta0", hyper=dict(beta=0.0)),
+              Variant("alpha05", hyper=dict(alpha_start=0.5, alpha_end=0.5))),
     epochs=5000, columns=_VIPS_COLUMNS)
 
 EXPERIMENTS: dict[str, Experiment] = {
