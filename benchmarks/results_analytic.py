@@ -172,7 +172,8 @@ _VIPS = Experiment(
     hyper=dict(alpha_start=1.0, alpha_end=1.0, decay_epochs=500.0, beta=1.0),
     variants=(Variant("method"), Variant("unscale", config=dict(unscale=True)), _VIPS_ANNEAL,
               _with(_VIPS_ANNEAL, "anneal_beta0", hyper=dict(beta=0.0)),
-              Variant("alpha05", hyper=dict(alpha_start=0.5, alpha_end=0.5))),
+              Variant("alpha05", hyper=dict(alpha_start=0.5, alpha_end=0.5)),
+              Variant("alpha05_lr3", hyper=dict(alpha_start=0.5, alpha_end=0.5, flow_lr=3e-3))),
     epochs=5000, columns=_VIPS_COLUMNS)
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -355,6 +356,12 @@ def _chunks(total: int, every: int):
         yield size, done
 
 
+def _finite_mean(values: np.ndarray) -> float:
+    """The mean of the finite values (NaN, without numpy's empty-slice warning, when there are none)."""
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else float("nan")
+
+
 def build_program(exp: Experiment, variant: Variant, *, batch: int, seeds: Sequence[int], time_scale: float,
                   pretrain_steps: Optional[int] = None):
     """The pieces of one program: target, flow, TrainConfig, base Hyper and the grid (seeds x swept)."""
@@ -412,7 +419,7 @@ def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, s
         point["epoch"] = done
         curves.append(point)
         log(f"  [{variant.name}] epoch {done}/{epochs} ({t_train:.0f} s): " + " ".join(
-            f"{c}={np.nanmean(np.asarray(ev[c])[:n]):.3g}" for c in exp.columns if c in ev))
+            f"{c}={_finite_mean(np.asarray(ev[c])[:n]):.3g}" for c in exp.columns if c in ev))
     final = curves[-1]
     evaluations = np.asarray(jax.device_get(states.num_evaluations))[:n]
     rows = []
