@@ -58,7 +58,8 @@ from jax.typing import ArrayLike
 from flowps_jax.buffer import PC_MAX, BufferState, make_buffer, pc_from_radius, radius_from_pc
 from flowps_jax.losses import policy_loss
 from flowps_jax.pretrain import pretrain_uniform
-from flowps_jax.schedules import alpha_schedule, beta_ramp_factor, beta_schedule, curriculum_schedule, temperature_schedule
+from flowps_jax.schedules import (alpha_schedule, beta_ramp_factor, beta_schedule, curriculum_schedule,
+                                   temperature_schedule)
 from flowps_jax.surrogate import ACTIVATIONS, make_surrogate, scale_rewards
 
 __all__ = [
