@@ -16,8 +16,8 @@
   without it as a same-run baseline (record ``conditional_without_curriculum``), the two
   programs taking turns every ``--every`` epochs; ``--cond_reference`` adds, in the same way,
   the run with the buffer's flags (``--quick_buffer`` or ``--cond_buffer``, ``--cond_radius``,
-  ``--cond_beta``, ``--cond_beta_ramp``) at their defaults (record ``conditional_reference``), the same-run baseline
-  of a change to them;
+  ``--cond_beta``, ``--cond_beta_ramp``) at their defaults (record ``conditional_reference``),
+  the same-run baseline of a change to them;
 * baseline: the unconditional method (the README main job's settings, ``configs.MAIN_JOB``)
   trained separately at each of the first ``--baseline_contexts`` held-out contexts
   (``ContextualTarget.at(c)``, one program vmapped over the contexts), evaluated at its own
@@ -84,14 +84,27 @@ flags.DEFINE_boolean("cond_without_curriculum", False, "with --cond_curriculum: 
 flags.DEFINE_integer("quick_epochs", 500, "epochs of both runs under --quick")
 flags.DEFINE_integer("quick_buffer", 512, "conditional: buffer size (pairs) under --quick")
 flags.DEFINE_boolean("cond_reference", False, "also train the conditional run with the buffer's flag defaults "
-                     "(--quick_buffer / --cond_buffer, --cond_radius, --cond_beta and --cond_beta_ramp at their defaults), in the same "
-                     "invocation: the same-run baseline of a change to them (its record is 'conditional_reference')")
+                     "(--quick_buffer / --cond_buffer, --cond_radius, --cond_beta and --cond_beta_ramp at their "
+                     "defaults), in the same invocation: the same-run baseline of a change to them (its record is 'conditional_reference')")
 flags.DEFINE_integer("baseline_epochs", 1000, "baseline: epochs per context (main job: 1,000)")
 flags.DEFINE_boolean("conditional", True, "train the conditional run (--noconditional: the baseline alone)")
 flags.DEFINE_boolean("quick", False, "CPU check: 500 epochs of 500 for both runs, the conditional's flow of "
                      "width 64 and a 128x128 surrogate (overrides the budget flags)")
 
 GOAL_COVERAGE, GOAL_PRECISION = 1.0, 0.9
+
+
+def _float_tuple(name: str, form: str):
+    """The comma-separated numbers of string flag ``name`` as a tuple of floats (None when it is
+    empty); ConfigError naming ``form`` (e.g. "w0,epochs") when one is not a number. The
+    ranges are checked where the tuple lands, in ``configs.validate``."""
+    text = FLAGS[name].value
+    if not text.strip():
+        return None
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise configs.ConfigError(f"--{name} must be {form}, got {text!r}") from None
 
 
 def _cond_config(quick: bool) -> configs.RunConfig:
@@ -106,18 +119,8 @@ def _cond_config(quick: bool) -> configs.RunConfig:
                     surrogate_hidden=tuple(int(v) for v in FLAGS.cond_surrogate.split(",")),
                     buffer_size=FLAGS.cond_buffer)
     p_c = configs.pc_of_radius(FLAGS.cond_radius)
-    curriculum = None
-    if FLAGS.cond_curriculum.strip():
-        try:
-            curriculum = tuple(float(v) for v in FLAGS.cond_curriculum.split(","))
-        except ValueError:
-            raise configs.ConfigError(f"--cond_curriculum must be w0,epochs, got {FLAGS.cond_curriculum!r}") from None
-    ramp = None
-    if FLAGS.cond_beta_ramp.strip():
-        try:
-            ramp = tuple(float(v) for v in FLAGS.cond_beta_ramp.split(","))
-        except ValueError:
-            raise configs.ConfigError(f"--cond_beta_ramp must be f0,length, got {FLAGS.cond_beta_ramp!r}") from None
+    curriculum = _float_tuple("cond_curriculum", "w0,epochs")
+    ramp = _float_tuple("cond_beta_ramp", "f0,length")
     return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
                             beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions,
                             inner_iters=FLAGS.cond_inner_iters, m_projection_from_start=FLAGS.cond_m_from_start,
