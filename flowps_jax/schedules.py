@@ -72,6 +72,14 @@ def beta_schedule(epoch: ArrayLike, beta: ArrayLike, decay_epochs: ArrayLike) ->
     return jnp.where(t < e_dec, 0.0, jnp.asarray(beta, jnp.float32))
 
 
+def _geometric_to_one(epoch: ArrayLike, first: ArrayLike, start: ArrayLike, length: ArrayLike) -> jnp.ndarray:
+    """v(t) = v_0 ^ (1 − clip((t − start) / length, 0, 1)): v_0 = ``first`` until ``start``, 1 from
+    ``start + length``, geometric in between (float32 scalar)."""
+    t = jnp.asarray(epoch, jnp.float32)
+    frac = jnp.clip((t - jnp.asarray(start, jnp.float32)) / jnp.asarray(length, jnp.float32), 0.0, 1.0)
+    return jnp.asarray(first, jnp.float32) ** (1.0 - frac)
+
+
 def beta_ramp_factor(epoch: ArrayLike, start: ArrayLike, start_factor: ArrayLike, length: ArrayLike) -> jnp.ndarray:
     """The β ramp's factor f_0 ^ (1 − clip((t − t_0) / E_β, 0, 1)): f_0 until t_0, 1 from t_0 + E_β.
 
@@ -79,9 +87,7 @@ def beta_ramp_factor(epoch: ArrayLike, start: ArrayLike, start_factor: ArrayLike
     does on every decade of T. Multiplies ``beta_schedule`` (or the constant β); returns a
     float32 scalar.
     """
-    t = jnp.asarray(epoch, jnp.float32)
-    frac = jnp.clip((t - jnp.asarray(start, jnp.float32)) / jnp.asarray(length, jnp.float32), 0.0, 1.0)
-    return jnp.asarray(start_factor, jnp.float32) ** (1.0 - frac)
+    return _geometric_to_one(epoch, start_factor, start, length)
 
 
 def temperature_schedule(epoch: ArrayLike, start_temperature: ArrayLike, start: ArrayLike,
@@ -91,9 +97,7 @@ def temperature_schedule(epoch: ArrayLike, start_temperature: ArrayLike, start: 
     A geometric fall spends equal epochs on every decade of T, where a linear one would
     spend almost all of them near T_0.  Returns a float32 scalar.
     """
-    t = jnp.asarray(epoch, jnp.float32)
-    frac = jnp.clip((t - jnp.asarray(start, jnp.float32)) / jnp.asarray(length, jnp.float32), 0.0, 1.0)
-    return jnp.asarray(start_temperature, jnp.float32) ** (1.0 - frac)
+    return _geometric_to_one(epoch, start_temperature, start, length)
 
 
 def curriculum_schedule(epoch: ArrayLike, start_width: ArrayLike, length: ArrayLike) -> jnp.ndarray:
