@@ -94,6 +94,7 @@ class RunConfig:
     # static algorithm settings (TrainConfig)
     batch: int = _f(2000, "samples (reward evaluations) per epoch, N")
     inner_iters: int = _f(12, "surrogate steps per epoch, I")
+    flow_steps: int = _f(1, "flow Adam steps per epoch on the epoch's surrogate and buffer, K (thesis: 1)")
     fresh_inner_samples: bool = _f(False, "thesis variant: a fresh batch for every inner step")
     buffer_size: int = _f(256, "replay buffer size M")
     surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
@@ -160,8 +161,8 @@ MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
     num_layers=8, num_bins=16, surrogate_hidden=(128, 128), unscale=True, tempered_weights=True,
     beta=20.0, p_c=pc_of_radius(0.01), batch=500, decay_epochs=400.0, epochs=1000))
 
-_POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "buffer_size", "actions_per_context",
-             "epochs",
+_POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "flow_steps", "buffer_size",
+             "actions_per_context", "epochs",
              "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
 
 
@@ -375,7 +376,7 @@ def train_config(cfg: RunConfig, **overrides):
               pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights,
               flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context,
               reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
-              context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp)
+              context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps)
     kw.update(overrides)
     return TrainConfig(**kw)
 

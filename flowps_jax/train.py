@@ -15,7 +15,9 @@ One epoch (METHOD.md §3), with N = ``TrainConfig.batch_size`` and I inner steps
 5. L(θ) = mean_n[α(t) log p(x_n) − s·f(x_n)] + β(t) Σ_j w_j (−log p(b_j)) on a fresh
    reparameterised batch, s = max(σ, 1) if ``unscale`` else 1 (§6.1), and
    w = softmax(r(b)/τ − log p(b)), τ = 1 (METHOD) or α(t) (``tempered_weights``);
-6. one Adam step on θ (skipped, and counted, if the gradient is not finite).
+6. one Adam step on θ (skipped, and counted, if the gradient is not finite);
+   ``TrainConfig.flow_steps`` = K repeats steps 5-6 K times on fresh loss batches with
+   the same surrogate and buffer (K = 1 is the thesis's).
 
 Static settings (shapes, step counts, network sizes) live in ``TrainConfig``; the
 numeric hyperparameters in ``Hyper`` are traced float32 scalars, so
@@ -299,6 +301,11 @@ class TrainConfig:
       ends (project option, METHOD.md §9: meant to let the buffer act before the
       I-projection concentrates the policy; on gmm_rot it does not help while the
       conditional flow stalls, benchmarks/contexts.md).
+    flow_steps: K, the flow's Adam steps per epoch on the epoch's loss (thesis: 1). Each
+      step draws a fresh reparameterised loss batch (and, for a contextual target, fresh
+      loss contexts) and uses the same fitted surrogate and buffer, so K > 1 moves the
+      policy further per reward evaluation at K times the flow's cost (project option,
+      METHOD.md §7).
     beta_ramp: None (β(t) steps from 0 to β) or (start_factor, length): once the
       M-projection switches on (epoch E_dec, or 0 with ``m_projection_from_start``) its
       weight rises geometrically from start_factor·β to β over ``length`` epochs,
@@ -349,6 +356,7 @@ class TrainConfig:
     m_projection_from_start: bool = False
     context_curriculum: Optional[tuple] = None
     beta_ramp: Optional[tuple] = None
+    flow_steps: int = 1
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -356,7 +364,8 @@ class TrainConfig:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
                 raise ValueError(f"TrainConfig.{name} must be an int >= {minimum}, got {v!r}")
 
-        for name in ("batch_size", "inner_iters", "buffer_size", "pretrain_batch_size", "actions_per_context"):
+        for name in ("batch_size", "inner_iters", "buffer_size", "pretrain_batch_size", "actions_per_context",
+                     "flow_steps"):
             pos_int(name)
         if self.batch_size % self.actions_per_context:
             raise ValueError(f"TrainConfig.batch_size={self.batch_size} must be a multiple of "
@@ -664,37 +673,51 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         sur_params = jax.lax.stop_gradient(fit["sur_params"])
         temperature = reward_temperature(state.epoch)
         loss_scale = (fit["scale"] if config.unscale else jnp.float32(1.0)) / temperature
-        buffer_x, context_kw, e_loss = new_buffer.x, {}, None
-        if contextual:  # fresh contexts for the loss batch; each buffer pair keeps its own
-            k_ctx, k_loss = jax.random.split(k_loss)
-            c_loss = training_contexts(k_ctx, n_loss, state.epoch)
-            e_loss = target.features(c_loss)
-            buffer_x = new_buffer.x[:, :dim]
-            context_kw = dict(context=e_loss, buffer_context=new_buffer.x[:, dim:])
-        if config.exact_reward_gradient:
-            exact = target.reward if not contextual else (lambda x: target.reward(x, c_loss))
-            reward_fn = lambda x: exact(x) / temperature
-        else:
-            reward_fn = lambda x: loss_scale * surrogate.apply(sur_params, joint(x, e_loss))
-
-        def loss_fn(params):
-            return policy_loss(
-                params, k_loss, flow=flow, reward_fn=reward_fn, num_samples=n_loss,
-                alpha=alpha, beta=beta, buffer_x=buffer_x, buffer_r=new_buffer.r,
-                buffer_valid=new_buffer.valid,
-                weight_temperature=temperature * (alpha if config.tempered_weights else 1.0),
-                **context_kw)
-
-        (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.flow_params)
-        grad_norm = _global_norm(grads)
-        finite = jnp.isfinite(grad_norm) & jnp.isfinite(parts.loss)
-        updates, opt_state = flow_opt.update(grads, state.flow_opt_state, state.flow_params)
         lr = hyper.flow_lr * flow_lr_factor(state.epoch)
-        params = jax.tree.map(lambda p, u: p - lr * u, state.flow_params, updates)
-        skip = ~finite if config.skip_nonfinite_updates else jnp.array(False)
-        params, opt_state = jax.tree.map(
-            lambda new, old: jnp.where(skip, old, new),
-            (params, opt_state), (state.flow_params, state.flow_opt_state))
+
+        def flow_update(carry, step_key):
+            """Steps 4-6 once: one Adam step of θ on the loss of a fresh batch."""
+            flow_params, flow_opt_state = carry
+            buffer_x, context_kw, e_loss = new_buffer.x, {}, None
+            if contextual:  # fresh contexts for the loss batch; each buffer pair keeps its own
+                k_ctx, step_key = jax.random.split(step_key)
+                c_loss = training_contexts(k_ctx, n_loss, state.epoch)
+                e_loss = target.features(c_loss)
+                buffer_x = new_buffer.x[:, :dim]
+                context_kw = dict(context=e_loss, buffer_context=new_buffer.x[:, dim:])
+            if config.exact_reward_gradient:
+                exact = target.reward if not contextual else (lambda x: target.reward(x, c_loss))
+                reward_fn = lambda x: exact(x) / temperature
+            else:
+                reward_fn = lambda x: loss_scale * surrogate.apply(sur_params, joint(x, e_loss))
+
+            def loss_fn(params):
+                return policy_loss(
+                    params, step_key, flow=flow, reward_fn=reward_fn, num_samples=n_loss,
+                    alpha=alpha, beta=beta, buffer_x=buffer_x, buffer_r=new_buffer.r,
+                    buffer_valid=new_buffer.valid,
+                    weight_temperature=temperature * (alpha if config.tempered_weights else 1.0),
+                    **context_kw)
+
+            (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(flow_params)
+            grad_norm = _global_norm(grads)
+            finite = jnp.isfinite(grad_norm) & jnp.isfinite(parts.loss)
+            updates, opt_state = flow_opt.update(grads, flow_opt_state, flow_params)
+            params = jax.tree.map(lambda p, u: p - lr * u, flow_params, updates)
+            skip = ~finite if config.skip_nonfinite_updates else jnp.array(False)
+            params, opt_state = jax.tree.map(
+                lambda new, old: jnp.where(skip, old, new),
+                (params, opt_state), (flow_params, flow_opt_state))
+            return (params, opt_state), (parts, grad_norm, skip.astype(jnp.int32))
+
+        carry = (state.flow_params, state.flow_opt_state)
+        if config.flow_steps == 1:  # the thesis's single step, with the epoch's loss key itself
+            (params, opt_state), (parts, grad_norm, skipped) = flow_update(carry, k_loss)
+        else:
+            (params, opt_state), (parts, grad_norm, skipped) = jax.lax.scan(
+                flow_update, carry, jax.random.split(k_loss, config.flow_steps))
+            parts, grad_norm = jax.tree.map(lambda v: v[-1], (parts, grad_norm))  # the last step's
+            skipped = jnp.sum(skipped)
 
         r_valid = jnp.where(fit["ok"], fit["r"], -jnp.inf)
         n_ok = jnp.maximum(jnp.sum(fit["ok"]), 1)
@@ -717,7 +740,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             flow_lr=lr,
             temperature=temperature,
             nonfinite_count=fit["n_bad"],
-            update_skipped=skip.astype(jnp.int32),
+            update_skipped=skipped,
         )
         new_state = state.replace(
             epoch=state.epoch + 1,
@@ -726,7 +749,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             buffer=new_buffer, reward_scale=fit["scale"],
             num_evaluations=state.num_evaluations + fit["evals"],
             nonfinite_total=state.nonfinite_total + fit["n_bad"],
-            skipped_updates=state.skipped_updates + skip.astype(jnp.int32))
+            skipped_updates=state.skipped_updates + skipped)
         return new_state, metrics
 
     def run_chunk(state: TrainState, num_epochs: int):

@@ -272,6 +272,47 @@ def test_beta_ramp_rises_geometrically_from_where_the_m_projection_starts(gmm_ru
     assert float(jax.jit(ramped.evaluate, static_argnums=2)(s_ramp, jax.random.key(1), 64)["beta"]) == 2.0
 
 
+def test_flow_steps_repeats_steps_5_and_6_on_fresh_loss_batches(gmm_run):
+    """flow_steps = K: K Adam steps of θ per epoch, each on the loss of a fresh batch (the
+    epoch's loss key split K ways) with the epoch's one surrogate fit and buffer; the reward
+    evaluations stay N per epoch. Re-derived here from policy_loss and optax's Adam."""
+    import optax
+
+    from flowps_jax.losses import policy_loss
+
+    with pytest.raises(ValueError, match="flow_steps"):
+        TrainConfig(flow_steps=0)
+    target, _, _, init = gmm_run
+    hyper = default_hyper(**dict(_HYPER, decay_epochs=0.0, beta=2.0))  # β acts from epoch 0
+    state = init(jax.random.key(8), hyper)
+    flow = _small_flow(target)
+    trainer = make_trainer(flow, target, dataclasses.replace(_CFG, flow_steps=3))
+    key = jax.random.key(9)
+    s3, m3 = jax.jit(trainer.epoch)(state, key)
+    assert int(s3.num_evaluations) == _CFG.batch_size and int(m3["update_skipped"]) == 0
+    assert [int(c) for c in jax.tree.leaves(s3.flow_opt_state) if np.ndim(c) == 0] == [3]  # Adam's count
+
+    surrogate = make_surrogate(target.dim, hidden=_CFG.surrogate_hidden, activation=_CFG.surrogate_activation,
+                               low=target.low, high=target.high)
+    alpha = alpha_schedule(0, hyper.alpha_start, hyper.alpha_end, hyper.decay_epochs)
+    beta = beta_schedule(0, hyper.beta, hyper.decay_epochs)
+    adam = optax.scale_by_adam()
+    params, opt_state = state.flow_params, state.flow_opt_state
+    losses = []
+    for k in jax.random.split(jax.random.split(key)[1], 3):
+        (loss, _), grads = jax.value_and_grad(policy_loss, has_aux=True)(
+            params, k, flow=flow, reward_fn=lambda x: surrogate.apply(s3.sur_params, x),
+            num_samples=_CFG.loss_batch_size, alpha=alpha, beta=beta, buffer_x=s3.buffer.x,
+            buffer_r=s3.buffer.r, buffer_valid=s3.buffer.valid)
+        updates, opt_state = adam.update(grads, opt_state, params)
+        params = jax.tree.map(lambda p, u: p - hyper.flow_lr * u, params, updates)
+        losses.append(float(loss))
+    assert len(set(losses)) == 3  # three different loss batches
+    np.testing.assert_allclose(float(m3["loss"]), losses[-1], rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(s3.flow_params), jax.tree.leaves(params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=2e-5)
+
+
 def test_short_gmm_run_beats_the_uniform_policy(gmm_run):
     """152 epochs from N(0, I) at the origin, against a uniform policy on the box measured here.
 
