@@ -15,9 +15,9 @@
   (``TrainConfig.context_curriculum``); ``--cond_without_curriculum`` adds the same run
   without it as a same-run baseline (record ``conditional_without_curriculum``), the two
   programs taking turns every ``--every`` epochs; ``--cond_reference`` adds, in the same way,
-  the run with the buffer's flags (``--quick_buffer`` or ``--cond_buffer``, ``--cond_radius``,
-  ``--cond_beta``, ``--cond_beta_ramp``) at their defaults (record ``conditional_reference``),
-  the same-run baseline of a change to them;
+  the run with the buffer's and the M-projection's flags (``--quick_buffer`` or ``--cond_buffer``,
+  ``--cond_radius``, ``--cond_beta``, ``--cond_beta_ramp``, ``--cond_flow_steps``) at their defaults
+  (record ``conditional_reference``), the same-run baseline of a change to them;
 * baseline: the unconditional method (the README main job's settings, ``configs.MAIN_JOB``)
   trained separately at each of the first ``--baseline_contexts`` held-out contexts
   (``ContextualTarget.at(c)``, one program vmapped over the contexts), evaluated at its own
@@ -71,6 +71,8 @@ flags.DEFINE_float("cond_radius", 0.01, "conditional: duplicate radius of the bu
                    "(main job: 0.01)")
 flags.DEFINE_integer("cond_actions", 1, "conditional: actions per context each epoch")
 flags.DEFINE_integer("cond_inner_iters", 12, "conditional: surrogate Adam steps per epoch (main job: 12)")
+flags.DEFINE_integer("cond_flow_steps", 1, "conditional: flow Adam steps per epoch on its surrogate and buffer "
+                     "(TrainConfig.flow_steps; main job: 1)")
 flags.DEFINE_string("cond_beta_ramp", "", "conditional: the M-projection weight's geometric ramp f0,length "
                     "(TrainConfig.beta_ramp: from f0*beta to beta over that many epochs once it switches on; "
                     "default: beta at once)")
@@ -83,9 +85,9 @@ flags.DEFINE_boolean("cond_without_curriculum", False, "with --cond_curriculum: 
                      "it, in the same invocation (the same-run baseline; its record is 'conditional_without_curriculum')")
 flags.DEFINE_integer("quick_epochs", 500, "epochs of both runs under --quick")
 flags.DEFINE_integer("quick_buffer", 512, "conditional: buffer size (pairs) under --quick")
-flags.DEFINE_boolean("cond_reference", False, "also train the conditional run with the buffer's flag defaults "
-                     "(--quick_buffer / --cond_buffer, --cond_radius, --cond_beta and --cond_beta_ramp at their "
-                     "defaults), in the same invocation: the same-run baseline of a change to them (its record is 'conditional_reference')")
+flags.DEFINE_boolean("cond_reference", False, "also train the conditional run with the buffer's and the "
+                     "M-projection's flag defaults (--quick_buffer / --cond_buffer, --cond_radius, --cond_beta, "
+                     "--cond_beta_ramp and --cond_flow_steps at their defaults), in the same invocation: the same-run baseline of a change to them (its record is 'conditional_reference')")
 flags.DEFINE_integer("baseline_epochs", 1000, "baseline: epochs per context (main job: 1,000)")
 flags.DEFINE_boolean("conditional", True, "train the conditional run (--noconditional: the baseline alone)")
 flags.DEFINE_boolean("quick", False, "CPU check: 500 epochs of 500 for both runs, the conditional's flow of "
@@ -123,7 +125,8 @@ def _cond_config(quick: bool) -> configs.RunConfig:
     ramp = _float_tuple("cond_beta_ramp", "f0,length")
     return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
                             beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions,
-                            inner_iters=FLAGS.cond_inner_iters, m_projection_from_start=FLAGS.cond_m_from_start,
+                            inner_iters=FLAGS.cond_inner_iters, flow_steps=FLAGS.cond_flow_steps,
+                            m_projection_from_start=FLAGS.cond_m_from_start,
                             context_curriculum=curriculum, beta_ramp=ramp, **over)
 
 
@@ -250,9 +253,10 @@ def main(argv):
     if FLAGS.cond_without_curriculum and cfg.context_curriculum is None:
         print("gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum", file=sys.stderr)
         return 2
-    buffer_flags = ("quick_buffer" if FLAGS.quick else "cond_buffer", "cond_radius", "cond_beta", "cond_beta_ramp")
-    if FLAGS.cond_reference and all(FLAGS[name].using_default_value for name in buffer_flags):
-        print(f"gmm_rot.py: error: --cond_reference needs one of --{', --'.join(buffer_flags)} away from its default",
+    reference_flags = ("quick_buffer" if FLAGS.quick else "cond_buffer", "cond_radius", "cond_beta", "cond_beta_ramp",
+                       "cond_flow_steps")
+    if FLAGS.cond_reference and all(FLAGS[name].using_default_value for name in reference_flags):
+        print(f"gmm_rot.py: error: --cond_reference needs one of --{', --'.join(reference_flags)} away from its default",
               file=sys.stderr)
         return 2
     os.makedirs(FLAGS.out, exist_ok=True)
@@ -266,9 +270,10 @@ def main(argv):
     if FLAGS.conditional and FLAGS.cond_without_curriculum:
         runs["conditional_without_curriculum"] = cfg.replace(context_curriculum=None)
     if FLAGS.conditional and FLAGS.cond_reference:
-        defaults = {name: FLAGS[name].default for name in buffer_flags}
-        runs["conditional_reference"] = cfg.replace(buffer_size=defaults[buffer_flags[0]], beta=defaults["cond_beta"],
-                                                    p_c=configs.pc_of_radius(defaults["cond_radius"]), beta_ramp=None)
+        defaults = {name: FLAGS[name].default for name in reference_flags}
+        runs["conditional_reference"] = cfg.replace(
+            buffer_size=defaults[reference_flags[0]], beta=defaults["cond_beta"],
+            p_c=configs.pc_of_radius(defaults["cond_radius"]), beta_ramp=None, flow_steps=defaults["cond_flow_steps"])
     # The conditional runs take turns every --every epochs (the same load on each); every
     # record is written as it comes, so a run cut short keeps its curve so far.
     pending = {name: run_conditional(c, seeds, FLAGS.every, FLAGS.eval_samples, log, name) for name, c in runs.items()}

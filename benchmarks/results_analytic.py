@@ -174,7 +174,9 @@ _VIPS = Experiment(
               _with(_VIPS_ANNEAL, "anneal_beta0", hyper=dict(beta=0.0)),
               Variant("alpha05", hyper=dict(alpha_start=0.5, alpha_end=0.5)),
               Variant("alpha05_lr3", hyper=dict(alpha_start=0.5, alpha_end=0.5, flow_lr=3e-3)),
-              Variant("alpha05_k4", config=dict(flow_steps=4), hyper=dict(alpha_start=0.5, alpha_end=0.5))),
+              Variant("alpha05_k4", config=dict(flow_steps=4), hyper=dict(alpha_start=0.5, alpha_end=0.5)),
+              Variant("alpha05_i48", config=dict(inner_iters=48),
+                      hyper=dict(alpha_start=0.5, alpha_end=0.5, inner_iters=48.0))),
     epochs=5000, columns=_VIPS_COLUMNS)
 
 EXPERIMENTS: dict[str, Experiment] = {

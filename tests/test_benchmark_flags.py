@@ -1,4 +1,4 @@
-"""benchmarks/sweep.py, benchmarks/sensitivity.py and benchmarks/gmm_rot.py: bad flags are one-line errors (exit 2), before any work.
+"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py and surrogate_fit.py: bad flags are one-line errors (exit 2), before any work.
 
 The command lines of each script run in one interpreter (tests/cli_driver.py), each exactly as
 its own command line would."""
@@ -21,11 +21,16 @@ CASES = [
      "gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum"),
     ("benchmarks.gmm_rot", ["--quick", "--quick_buffer=0"], "gmm_rot.py: error: --quick_buffer must be >= 1, got 0"),
     ("benchmarks.gmm_rot", ["--quick", "--cond_reference", "--cond_buffer=2048"],
-     "gmm_rot.py: error: --cond_reference needs one of --quick_buffer, --cond_radius, --cond_beta, --cond_beta_ramp "
-     "away from its default"),
+     "gmm_rot.py: error: --cond_reference needs one of --quick_buffer, --cond_radius, --cond_beta, --cond_beta_ramp, "
+     "--cond_flow_steps away from its default"),
     ("benchmarks.gmm_rot", ["--cond_beta_ramp=0.1"], "gmm_rot.py: error: --beta_ramp must be f0,length with f0 in (0, 1] "
      "and length > 0, got (0.1,)"),
     ("benchmarks.gmm_rot", ["--cond_beta_ramp=x,3"], "gmm_rot.py: error: --cond_beta_ramp must be f0,length, got 'x,3'"),
+    ("benchmarks.gmm_rot", ["--cond_flow_steps=0"], "gmm_rot.py: error: --flow_steps must be a positive integer, got 0"),
+    ("benchmarks.surrogate_fit", ["--epochs=0"], "surrogate_fit.py: error: --epochs must be a positive integer, got 0"),
+    ("benchmarks.surrogate_fit", ["--std=1,x"], "surrogate_fit.py: error: --std must be comma-separated numbers, got '1,x'"),
+    ("benchmarks.surrogate_fit", ["--target=gmm", "--target_kwargs=", "--mean=0,0,0"],
+     "surrogate_fit.py: error: --mean has 3 values for a 2-dimensional target"),
 ]
 
 
