@@ -176,7 +176,9 @@ _VIPS = Experiment(
               Variant("alpha05_lr3", hyper=dict(alpha_start=0.5, alpha_end=0.5, flow_lr=3e-3)),
               Variant("alpha05_k4", config=dict(flow_steps=4), hyper=dict(alpha_start=0.5, alpha_end=0.5)),
               Variant("alpha05_i48", config=dict(inner_iters=48),
-                      hyper=dict(alpha_start=0.5, alpha_end=0.5, inner_iters=48.0))),
+                      hyper=dict(alpha_start=0.5, alpha_end=0.5, inner_iters=48.0)),
+              # a narrower policy is one the surrogate can fit (planar_vips.md, surrogate_fit.py)
+              Variant("alpha02", hyper=dict(alpha_start=0.2, alpha_end=0.2))),
     epochs=5000, columns=_VIPS_COLUMNS)
 
 EXPERIMENTS: dict[str, Experiment] = {
