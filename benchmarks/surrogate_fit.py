@@ -40,18 +40,6 @@ from experiments import configs
 from flowps_jax.surrogate import make_surrogate, scale_rewards
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("target", "planar_vips", "target name (envs registry; its reward must be differentiable)")
-flags.DEFINE_string("target_kwargs", "n_links=10,goals=four", "target factory arguments as key=value pairs")
-flags.DEFINE_string("mean", "0", "policy mean per dimension (comma-separated; the last value repeats)")
-flags.DEFINE_string("std", "2.7,0.4;0.3,0.12", "policy standard deviations per dimension, one vector per case "
-                    "(vectors separated by ';', values by ','; the last value repeats)")
-flags.DEFINE_string("hidden", "64,64", "surrogate hidden widths, one list per case (lists separated by ';')")
-flags.DEFINE_string("lr", "1e-3", "surrogate Adam learning rates (comma-separated), one per case")
-flags.DEFINE_integer("epochs", 300, "epochs of the fit: fresh batches of the fixed policy")
-flags.DEFINE_integer("steps", 12, "Adam steps per epoch, I")
-flags.DEFINE_integer("batch", 500, "samples per epoch (and held-out samples), N")
-flags.DEFINE_integer("seed", 0, "seed of the surrogate's init and the batches")
-flags.DEFINE_string("out", "", "JSON record of the cases (default: none)")
 
 
 class UsageError(ValueError):
@@ -177,5 +165,22 @@ def main(argv):
     return 0
 
 
+def _define_flags() -> None:
+    """The flags, defined only when the script runs (importing fit_report defines none)."""
+    flags.DEFINE_string("target", "planar_vips", "target name (envs registry; its reward must be differentiable)")
+    flags.DEFINE_string("target_kwargs", "n_links=10,goals=four", "target factory arguments as key=value pairs")
+    flags.DEFINE_string("mean", "0", "policy mean per dimension (comma-separated; the last value repeats)")
+    flags.DEFINE_string("std", "2.7,0.4;0.3,0.12", "policy standard deviations per dimension, one vector per case "
+                        "(vectors separated by ';', values by ','; the last value repeats)")
+    flags.DEFINE_string("hidden", "64,64", "surrogate hidden widths, one list per case (lists separated by ';')")
+    flags.DEFINE_string("lr", "1e-3", "surrogate Adam learning rates (comma-separated), one per case")
+    flags.DEFINE_integer("epochs", 300, "epochs of the fit: fresh batches of the fixed policy")
+    flags.DEFINE_integer("steps", 12, "Adam steps per epoch, I")
+    flags.DEFINE_integer("batch", 500, "samples per epoch (and held-out samples), N")
+    flags.DEFINE_integer("seed", 0, "seed of the surrogate's init and the batches")
+    flags.DEFINE_string("out", "", "JSON record of the cases (default: none)")
+
+
 if __name__ == "__main__":
+    _define_flags()
     app.run(main)
