@@ -674,17 +674,19 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         temperature = reward_temperature(state.epoch)
         loss_scale = (fit["scale"] if config.unscale else jnp.float32(1.0)) / temperature
         lr = hyper.flow_lr * flow_lr_factor(state.epoch)
+        # each buffer pair keeps its own context; the loss batch draws fresh ones every step
+        buffer_x = new_buffer.x[:, :dim] if contextual else new_buffer.x
+        buffer_kw = dict(buffer_context=new_buffer.x[:, dim:]) if contextual else {}
 
         def flow_update(carry, step_key):
-            """Steps 4-6 once: one Adam step of θ on the loss of a fresh batch."""
+            """Steps 5-6 once: one Adam step of θ on the loss of a fresh batch."""
             flow_params, flow_opt_state = carry
-            buffer_x, context_kw, e_loss = new_buffer.x, {}, None
-            if contextual:  # fresh contexts for the loss batch; each buffer pair keeps its own
+            context_kw, e_loss = buffer_kw, None
+            if contextual:
                 k_ctx, step_key = jax.random.split(step_key)
                 c_loss = training_contexts(k_ctx, n_loss, state.epoch)
                 e_loss = target.features(c_loss)
-                buffer_x = new_buffer.x[:, :dim]
-                context_kw = dict(context=e_loss, buffer_context=new_buffer.x[:, dim:])
+                context_kw = dict(buffer_kw, context=e_loss)
             if config.exact_reward_gradient:
                 exact = target.reward if not contextual else (lambda x: target.reward(x, c_loss))
                 reward_fn = lambda x: exact(x) / temperature
