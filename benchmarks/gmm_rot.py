@@ -36,7 +36,6 @@ curves, per-seed and per-context rows, wall times, device) and prints a markdown
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -49,6 +48,7 @@ from absl import app, flags
 
 import envs
 from experiments import configs
+from experiments.records import write_json
 from flowps_jax.flows import make_flow
 from flowps_jax.train import default_hyper, make_trainer
 
@@ -299,10 +299,7 @@ def main(argv):
 
 
 def _write(result) -> None:
-    path = os.path.join(FLAGS.out, "gmm_rot.json")
-    with open(path + ".tmp", "w") as fh:
-        json.dump(result, fh, indent=1, default=float)
-    os.replace(path + ".tmp", path)
+    write_json(os.path.join(FLAGS.out, "gmm_rot.json"), result, indent=1, sort_keys=False, default=float)
 
 
 def table(result) -> str:

@@ -45,7 +45,6 @@ group; the numbers go into benchmarks/results_analytic.md.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import platform
 import sys
@@ -57,6 +56,7 @@ import numpy as np
 from absl import app, flags
 
 import envs
+from experiments.records import write_json
 from flowps_jax import sweep as sweep_lib
 from flowps_jax.buffer import pc_from_radius, radius_from_pc
 from flowps_jax.flows import make_flow
@@ -476,8 +476,7 @@ def run_group(name: str, *, time_scale: float, batch: int, seeds: Optional[Seque
     # a run of chosen variants gets its own file, so it never replaces the whole group's
     stem = name if variants is None else f"{name}-{'-'.join(v.name for v in chosen)}"
     result["file"] = f"{stem}.json"
-    with open(os.path.join(out_dir, result["file"]), "w") as fh:
-        json.dump(result, fh, indent=1, sort_keys=True)
+    write_json(os.path.join(out_dir, result["file"]), result, indent=1)
     log(_table(exp, rows))
     log(f"   wall {result['wall_s']} s on {result['num_devices']} x {result['device']} "
         + ", ".join(f"{p['variant']}: init {p['init_s']} s, train {p['train_s']} s" for p in programs) + "\n")

@@ -24,7 +24,6 @@ the target's dimension. The table (markdown) goes to stdout and, with ``--out``,
 from __future__ import annotations
 
 import itertools
-import json
 import os
 import platform
 import sys
@@ -37,6 +36,7 @@ from absl import app, flags
 
 import envs
 from experiments import configs
+from experiments.records import write_json
 from flowps_jax.surrogate import make_surrogate, scale_rewards
 
 FLAGS = flags.FLAGS
@@ -128,7 +128,7 @@ def main(argv):
             if FLAGS[name].value < 1:
                 raise UsageError(f"--{name} must be a positive integer, got {FLAGS[name].value}")
         try:
-            target = envs.make_target(FLAGS.target, **dict(configs._parse_kwargs(FLAGS.target_kwargs)))
+            target = envs.make_target(FLAGS.target, **dict(configs.parse_kwargs(FLAGS.target_kwargs)))
         except (KeyError, TypeError, ValueError, configs.ConfigError) as err:
             raise UsageError(f"--target={FLAGS.target} with --target_kwargs={FLAGS.target_kwargs!r}: {err}") from None
         if hasattr(target, "sample_context"):
@@ -157,11 +157,11 @@ def main(argv):
               f"{row['mse_ratio']:.3f} | {row['cos_median']:.3f} | {row['cos_above_half']:.2f} |")
     if FLAGS.out:
         os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
-        with open(FLAGS.out, "w") as fh:
-            json.dump(dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), host=platform.node(),
-                           date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), target=FLAGS.target,
-                           target_kwargs=FLAGS.target_kwargs, mean=mean.tolist(), epochs=FLAGS.epochs,
-                           steps=FLAGS.steps, batch=FLAGS.batch, seed=FLAGS.seed, rows=rows), fh, indent=1)
+        write_json(FLAGS.out, dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(),
+                                   host=platform.node(), date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv),
+                                   target=FLAGS.target, target_kwargs=FLAGS.target_kwargs, mean=mean.tolist(),
+                                   epochs=FLAGS.epochs, steps=FLAGS.steps, batch=FLAGS.batch, seed=FLAGS.seed,
+                                   rows=rows), indent=1, sort_keys=False)
     return 0
 
 

@@ -290,7 +290,9 @@ def _parse_list(name: str, text, cast) -> tuple | None:
         raise ConfigError(f"--{name} must be a comma-separated list of numbers, got {text!r}") from None
 
 
-def _parse_kwargs(text) -> tuple:
+def parse_kwargs(text) -> tuple:
+    """``"k=v,k2=v2"`` as sorted (key, value) pairs, each value a Python literal where it parses as
+    one (else the string); ConfigError for an item without ``=``."""
     if text is None or str(text).strip() == "":
         return ()
     out = {}
@@ -349,7 +351,7 @@ def from_flags(flag_values=None, **overrides) -> RunConfig:
         elif kind == "ints":
             value = _parse_list(f.name, value, int)
         elif kind == "kwargs":
-            value = _parse_kwargs(value)
+            value = parse_kwargs(value)
         kw[f.name] = value
     kw.update(overrides)
     return validate(RunConfig(**kw))

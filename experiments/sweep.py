@@ -71,7 +71,7 @@ import numpy as np
 
 from experiments import configs
 from experiments import sample as sample_lib
-from experiments.train import _chunk_sizes, _write_json, read_jsonl
+from experiments.train import _chunk_sizes, write_json, read_jsonl
 from flowps_jax import checkpoint as ckpt
 from flowps_jax import plotting
 from flowps_jax import sweep as sweep_lib
@@ -201,7 +201,7 @@ def _open_sweep(workdir, record, runner, keys, hypers, n, keep):
         states, _ = sweep_lib.pad_to_multiple(states, runner.num_devices)
         return ckpt.Checkpointer(workdir, max_to_keep=keep), runner.place(states), step
     os.makedirs(workdir, exist_ok=True)
-    _write_json(path, record)
+    write_json(path, record)
     return ckpt.Checkpointer(workdir, max_to_keep=keep), runner.init(keys, hypers), 0
 
 
@@ -344,7 +344,7 @@ def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
     swept = [k for k in grid.labels[0] if k != "seed"]
     columns = ["config", "seed", *swept, *[k for k in TABLE_KEYS if k in final]]
     write_table(rows, columns, os.path.join(workdir, "results.csv"), os.path.join(workdir, "results.md"))
-    _write_json(os.path.join(workdir, "results.json"), dict(
+    write_json(os.path.join(workdir, "results.json"), dict(
         rows=rows, epochs=cfg.epochs, wall_s=round(train_wall, 2),
         seconds_per_epoch=budget.seconds_per_epoch(), devices=[str(d) for d in runner.mesh.devices.flat]))
     if figures:
@@ -445,7 +445,7 @@ def export_config(workdir: str, index: int, out: str | None = None, *, log: Call
     one = configs.validate(cfg.replace(**label))
     state = sweep_lib.take(states, index)
     os.makedirs(out)
-    _write_json(os.path.join(out, "config.json"), one.identity())
+    write_json(os.path.join(out, "config.json"), one.identity())
     with ckpt.Checkpointer(out, max_to_keep=one.keep_checkpoints) as writer:
         writer.save(step, state, one.to_dict())
     log(f"wrote configuration {index} ({', '.join(f'{k}={v:g}' for k, v in label.items())}) at epoch {step} to {out}")

@@ -50,29 +50,14 @@ import numpy as np
 
 import envs
 from experiments import configs
+from experiments.records import read_jsonl, write_json
 from flowps_jax import checkpoint as ckpt
 
-__all__ = ["train", "default_workdir", "read_jsonl", "flags_config", "plot_context", "main"]
+__all__ = ["train", "default_workdir", "read_jsonl", "write_json", "flags_config", "plot_context", "main"]
 
 
 def default_workdir(cfg: configs.RunConfig) -> str:
     return os.path.join("runs", f"{cfg.target}_default")
-
-
-def read_jsonl(path: str) -> list[dict]:
-    """The records of a JSON-lines file (a missing file has none)."""
-    if not os.path.exists(path):
-        return []
-    with open(path) as fh:
-        return [json.loads(line) for line in fh if line.strip()]
-
-
-def _write_json(path: str, obj) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=2, sort_keys=True)
-        fh.write("\n")
-    os.replace(tmp, path)
 
 
 def _keep_records_upto(path: str, epoch: int) -> None:
@@ -133,7 +118,7 @@ def _open_run(workdir: str, cfg: configs.RunConfig, built: configs.Built):
         manager = ckpt.Checkpointer(workdir, max_to_keep=cfg.keep_checkpoints)
         return manager, state, step, True
     os.makedirs(workdir, exist_ok=True)
-    _write_json(config_path, identity)
+    write_json(config_path, identity)
     manager = ckpt.Checkpointer(workdir, max_to_keep=cfg.keep_checkpoints)
     state = jax.jit(built.trainer.init)(key, built.hyper)
     return manager, state, 0, False
@@ -160,7 +145,7 @@ def finish(workdir: str, cfg: configs.RunConfig, built: configs.Built, state, *,
                  nonfinite_total=int(state.nonfinite_total), skipped_updates=int(state.skipped_updates))
     if wall_s is not None:
         final["wall_s"] = round(float(wall_s), 2)
-    _write_json(os.path.join(workdir, "metrics.json"), final)
+    write_json(os.path.join(workdir, "metrics.json"), final)
 
     params = state.flow_params
     alpha = float(cfg.alpha_end)

@@ -1,0 +1,33 @@
+"""experiments.records: atomic JSON writes and JSON-lines reads."""
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments.records import read_jsonl, write_json
+
+
+def test_write_json_round_trip_and_options(tmp_path):
+    path = str(tmp_path / "a.json")
+    write_json(path, {"b": 1, "a": [1.5, None]})
+    assert json.loads(open(path).read()) == {"a": [1.5, None], "b": 1}
+    assert open(path).read().index('"a"') < open(path).read().index('"b"')  # sorted keys by default
+    write_json(path, {"x": np.float32(0.5)}, indent=1, default=float)
+    assert json.loads(open(path).read()) == {"x": 0.5}
+
+
+def test_write_json_failure_keeps_the_old_file(tmp_path):
+    path = tmp_path / "a.json"
+    write_json(str(path), {"kept": True})
+    with pytest.raises(TypeError):
+        write_json(str(path), {"bad": object()})
+    assert json.loads(path.read_text()) == {"kept": True}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]  # no temporary file left
+
+
+def test_read_jsonl_skips_blank_lines_and_a_missing_file(tmp_path):
+    path = tmp_path / "m.jsonl"
+    assert read_jsonl(str(path)) == []
+    path.write_text('{"epoch": 1}\n\n{"epoch": 2}\n')
+    assert read_jsonl(str(path)) == [{"epoch": 1}, {"epoch": 2}]
