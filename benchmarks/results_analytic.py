@@ -178,7 +178,10 @@ _VIPS = Experiment(
               Variant("alpha05_i48", config=dict(inner_iters=48),
                       hyper=dict(alpha_start=0.5, alpha_end=0.5, inner_iters=48.0)),
               # a narrower policy is one the surrogate can fit (planar_vips.md, surrogate_fit.py)
-              Variant("alpha02", hyper=dict(alpha_start=0.2, alpha_end=0.2))),
+              Variant("alpha02", hyper=dict(alpha_start=0.2, alpha_end=0.2)),
+              # the M-projection aimed at the σ-scaled I-projection's own target q̃^(1/(α s))
+              Variant("alpha02_sw", config=dict(tempered_weights=True, scaled_weights=True),
+                      hyper=dict(alpha_start=0.2, alpha_end=0.2))),
     epochs=5000, columns=_VIPS_COLUMNS)
 
 EXPERIMENTS: dict[str, Experiment] = {

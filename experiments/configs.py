@@ -101,6 +101,8 @@ class RunConfig:
     unscale: bool = _f(False, "use sigma * f in the loss (non-sparse targets, thesis 6.1)")
     tempered_weights: bool = _f(False, "importance weights q~^(1/alpha)/p instead of METHOD's q~/p (the "
                                 "M-projection then aims at the I-projection's tempered target)")
+    scaled_weights: bool = _f(False, "the importance weights' temperature times the batch's sigma-scale s (with "
+                              "--tempered_weights and the scaling kept: the sigma-scaled loss's own target)")
     flow_lr_decay: Any = _f(None, "start,length,factor: the flow's learning rate falls exponentially to "
                             "flow_lr*factor between epochs start and start+length (default: constant)", "floats")
     reward_temperature: Any = _f(None, "T0,start,length: the reward temperature of the loss falls geometrically "
@@ -234,6 +236,9 @@ def validate(cfg: RunConfig) -> RunConfig:
     except ValueError:
         raise ConfigError("--context_curriculum must be w0,epochs with w0 in [0, 1] and epochs > 0, "
                           f"got {cfg.context_curriculum!r}") from None
+    if cfg.scaled_weights and cfg.unscale:
+        raise ConfigError("--scaled_weights needs --nounscale (the sigma-scaled loss; the README main job sets "
+                          "--unscale)")
     if (cfg.box_low is None) != (cfg.box_high is None):
         raise ConfigError("--box_low and --box_high must be given together")
     box = {}
@@ -376,6 +381,7 @@ def train_config(cfg: RunConfig, **overrides):
     kw = dict(batch_size=cfg.batch, inner_iters=cfg.inner_iters, fresh_inner_samples=cfg.fresh_inner_samples,
               buffer_size=cfg.buffer_size, surrogate_hidden=tuple(cfg.surrogate_hidden), unscale=cfg.unscale,
               pretrain_steps=cfg.pretrain_steps, tempered_weights=cfg.tempered_weights,
+              scaled_weights=cfg.scaled_weights,
               flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context,
               reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
               context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps)

@@ -14,7 +14,8 @@ One epoch (METHOD.md §3), with N = ``TrainConfig.batch_size`` and I inner steps
    radius ρ(p_c) (§4.4);
 5. L(θ) = mean_n[α(t) log p(x_n) − s·f(x_n)] + β(t) Σ_j w_j (−log p(b_j)) on a fresh
    reparameterised batch, s = max(σ, 1) if ``unscale`` else 1 (§6.1), and
-   w = softmax(r(b)/τ − log p(b)), τ = 1 (METHOD) or α(t) (``tempered_weights``);
+   w = softmax(r(b)/τ − log p(b)), τ = 1 (METHOD) or α(t) (``tempered_weights``),
+   times s when ``scaled_weights`` (the σ-scaled loss's own temperature);
 6. one Adam step on θ (skipped, and counted, if the gradient is not finite);
    ``TrainConfig.flow_steps`` = K repeats steps 5-6 K times on fresh loss batches with
    the same surrogate and buffer (K = 1 is the thesis's).
@@ -290,6 +291,11 @@ class TrainConfig:
     tempered_weights: importance weights w ∝ q̃^(1/α(t)) / p instead of METHOD.md's
       q̃ / p, so that the M-projection aims at the same tempered target as the
       I-projection (off by default: METHOD §3 step 5 is the thesis's choice).
+    scaled_weights: with the σ-scaling kept (``unscale`` off) the I-projection aims at
+      q̃^(1/(α s)), s = max(σ, 1) of the epoch's batch, not at q̃^(1/α); this multiplies τ by s
+      as well, so that with ``tempered_weights`` the M-projection aims at that same target
+      (project option, off by default; refused with ``unscale`` or ``exact_reward_gradient``,
+      whose losses do not carry s).
     flow_lr_decay: None (constant flow learning rate, the thesis's) or
       (start, length, factor): the flow's learning rate is
       flow_lr · factor^clip((t − start) / length, 0, 1), an exponential decay to
@@ -350,6 +356,7 @@ class TrainConfig:
     flow_grad_clip: Optional[float] = None
     exact_reward_gradient: bool = False
     tempered_weights: bool = False
+    scaled_weights: bool = False
     flow_lr_decay: Optional[tuple] = None
     actions_per_context: int = 1
     reward_temperature: Optional[tuple] = None
@@ -391,6 +398,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.pretrain_lr must be > 0, got {self.pretrain_lr!r}")
         if self.nonfinite_floor is not None and not np.isfinite(self.nonfinite_floor):
             raise ValueError(f"TrainConfig.nonfinite_floor must be finite or None, got {self.nonfinite_floor!r}")
+        if self.scaled_weights and (self.unscale or self.exact_reward_gradient):
+            raise ValueError("TrainConfig.scaled_weights needs unscale=False and exact_reward_gradient=False: "
+                             "only the σ-scaled surrogate loss has the temperature α(t)·s")
         if self.flow_grad_clip is not None and not self.flow_grad_clip > 0:
             raise ValueError(f"TrainConfig.flow_grad_clip must be > 0 or None, got {self.flow_grad_clip!r}")
         object.__setattr__(self, "flow_lr_decay", check_flow_lr_decay(self.flow_lr_decay))
@@ -677,6 +687,9 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         # each buffer pair keeps its own context; the loss batch draws fresh ones every step
         buffer_x = new_buffer.x[:, :dim] if contextual else new_buffer.x
         buffer_kw = dict(buffer_context=new_buffer.x[:, dim:]) if contextual else {}
+        weight_temperature = temperature * (alpha if config.tempered_weights else 1.0)
+        if config.scaled_weights:  # the σ-scaled loss's own temperature, α T s
+            weight_temperature = weight_temperature * fit["scale"]
 
         def flow_update(carry, step_key):
             """Steps 5-6 once: one Adam step of θ on the loss of a fresh batch."""
@@ -698,7 +711,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
                     params, step_key, flow=flow, reward_fn=reward_fn, num_samples=n_loss,
                     alpha=alpha, beta=beta, buffer_x=buffer_x, buffer_r=new_buffer.r,
                     buffer_valid=new_buffer.valid,
-                    weight_temperature=temperature * (alpha if config.tempered_weights else 1.0),
+                    weight_temperature=weight_temperature,
                     **context_kw)
 
             (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(flow_params)

@@ -313,6 +313,51 @@ def test_flow_steps_repeats_steps_5_and_6_on_fresh_loss_batches(gmm_run):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=2e-5)
 
 
+def test_scaled_weights_temper_the_m_projection_by_alpha_times_s(gmm_run):
+    """tempered_weights + scaled_weights: w = softmax(r(b) / (α s) − log p(b)), s = max(σ, 1) of the
+    epoch's batch, the temperature the σ-scaled I-projection aims at. Re-derived here from
+    policy_loss and optax's Adam; the weights at τ = α alone give another step."""
+    import optax
+
+    from flowps_jax.losses import policy_loss
+
+    for bad in (dict(unscale=True), dict(exact_reward_gradient=True)):
+        with pytest.raises(ValueError, match="scaled_weights"):
+            TrainConfig(scaled_weights=True, **bad)
+    target, _, _, init = gmm_run
+    hyper = default_hyper(**dict(_HYPER, decay_epochs=0.0, alpha_start=0.5, alpha_end=0.5, beta=2.0))
+    state = init(jax.random.key(8), hyper)
+    flow = _small_flow(target)
+    trainer = make_trainer(flow, target, dataclasses.replace(_CFG, tempered_weights=True, scaled_weights=True))
+    key = jax.random.key(9)
+    s1, m1 = jax.jit(trainer.epoch)(state, key)
+    s = float(s1.reward_scale)
+    assert s > 2.0  # gmm's rewards spread: the scaling acts
+
+    surrogate = make_surrogate(target.dim, hidden=_CFG.surrogate_hidden, activation=_CFG.surrogate_activation,
+                               low=target.low, high=target.high)
+
+    def step(tau):
+        (_, parts), grads = jax.value_and_grad(policy_loss, has_aux=True)(
+            state.flow_params, jax.random.split(key)[1], flow=flow,
+            reward_fn=lambda x: surrogate.apply(s1.sur_params, x), num_samples=_CFG.loss_batch_size,
+            alpha=0.5, beta=2.0, buffer_x=s1.buffer.x, buffer_r=s1.buffer.r, buffer_valid=s1.buffer.valid,
+            weight_temperature=tau)
+        updates, _ = optax.scale_by_adam().update(grads, state.flow_opt_state, state.flow_params)
+        params = jax.tree.map(lambda p, u: p - hyper.flow_lr * u, state.flow_params, updates)
+        norm = float(jnp.sqrt(sum(jnp.sum(g ** 2) for g in jax.tree.leaves(grads))))
+        return params, float(parts.m_projection), norm
+
+    params, m_proj, norm = step(0.5 * s)
+    np.testing.assert_allclose(float(m1["m_projection"]), m_proj, rtol=1e-5)
+    np.testing.assert_allclose(float(m1["grad_norm"]), norm, rtol=1e-4)
+    for a, b in zip(jax.tree.leaves(s1.flow_params), jax.tree.leaves(params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=2e-5)
+    # τ = α alone is another loss (Adam's first step, ≈ lr · sign(g), hides it in θ)
+    _, m_alone, norm_alone = step(0.5)
+    assert abs(m_alone - m_proj) > 1e-3 * abs(m_proj) and abs(norm_alone - norm) > 1e-3 * norm
+
+
 def test_short_gmm_run_beats_the_uniform_policy(gmm_run):
     """152 epochs from N(0, I) at the origin, against a uniform policy on the box measured here.
 
