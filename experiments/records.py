@@ -3,6 +3,7 @@ and JSON-lines metrics logs."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 
@@ -27,6 +28,7 @@ def write_json(path: str, obj, **dump_kw) -> None:
             json.dump(obj, fh, **({"indent": 2, "sort_keys": True} | dump_kw))
             fh.write("\n")
     except BaseException:
-        os.remove(tmp)
+        with contextlib.suppress(FileNotFoundError):  # open() itself may have failed
+            os.remove(tmp)
         raise
     os.replace(tmp, path)

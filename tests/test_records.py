@@ -31,3 +31,8 @@ def test_read_jsonl_skips_blank_lines_and_a_missing_file(tmp_path):
     assert read_jsonl(str(path)) == []
     path.write_text('{"epoch": 1}\n\n{"epoch": 2}\n')
     assert read_jsonl(str(path)) == [{"epoch": 1}, {"epoch": 2}]
+
+
+def test_write_json_into_a_missing_directory_raises_the_open_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="missing"):
+        write_json(str(tmp_path / "missing" / "a.json"), {})
