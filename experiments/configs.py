@@ -41,6 +41,7 @@ __all__ = [
     "saved_identity",
     "define_flags",
     "from_flags",
+    "parse_kwargs",
     "Built",
     "build",
     "Preset",
