@@ -71,7 +71,8 @@ import numpy as np
 
 from experiments import configs
 from experiments import sample as sample_lib
-from experiments.train import _chunk_sizes, write_json, read_jsonl
+from experiments.records import read_jsonl, write_json
+from experiments.train import _chunk_sizes
 from flowps_jax import checkpoint as ckpt
 from flowps_jax import plotting
 from flowps_jax import sweep as sweep_lib

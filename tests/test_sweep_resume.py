@@ -18,7 +18,7 @@ import pytest
 from experiments import configs
 from experiments import sample as sample_mod
 from experiments import sweep as sweep_script
-from experiments.train import read_jsonl
+from experiments.records import read_jsonl
 from flowps_jax import checkpoint as ckpt
 
 CFG = configs.RunConfig(target="grasp3", target_kwargs={"backend": "mujoco"}, flow="affine", num_layers=2, hidden=8,
