@@ -48,8 +48,14 @@ def test_shipped_policy_top_samples_succeed(name):
 # wrote them before the rq-spline conditioner dropped the two edge slopes per dimension
 # that distrax ignores; the checkpoints were converted by deleting exactly those output
 # columns (legacy_edge_slope_columns in flowps_jax/flows/rq_spline.py), so the policies
-# must reproduce these to float32 round-off (they did bitwise on the CPU).
+# must reproduce these to float32 round-off (they did bitwise on the CPU that recorded them).
+# The log-densities sum eight layers' log-determinants in float32: at the box points a float64
+# evaluation of the same parameters differs from the float32 one by up to 7.6e-4 (grasp7; 3.7e-4
+# grasp3), and float32 on another x86 CPU (its vectorised exp / log) differs from the recorded
+# values by up to 3.0e-4, so log-densities are compared to 1e-3, far below what a changed
+# parameter or layer order moves (order 1).
 REFERENCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "shipped_policy_samples.npz")
+LOG_P_ATOL = 1e-3
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
@@ -59,10 +65,10 @@ def test_shipped_policy_reproduces_its_recorded_samples(name):
     _, built, state = load_run(os.path.join(MODELS, name))
     x, log_p = jax.jit(built.flow.sample_and_log_prob, static_argnums=2)(state.flow_params, jax.random.key(0), 4096)
     np.testing.assert_allclose(np.asarray(x)[:256], ref[f"{name}_x"], rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(log_p)[:256], ref[f"{name}_log_p"], rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(log_p)[:256], ref[f"{name}_log_p"], rtol=0, atol=LOG_P_ATOL)
     # log_prob (the inverse pass) at 256 points drawn uniformly in the box
     lp = jax.jit(built.flow.log_prob)(state.flow_params, ref[f"{name}_points"])
-    np.testing.assert_allclose(np.asarray(lp), ref[f"{name}_points_log_p"], rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(lp), ref[f"{name}_points_log_p"], rtol=0, atol=LOG_P_ATOL)
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
