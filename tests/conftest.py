@@ -22,7 +22,8 @@ and so passed on to the command lines): the programs are the same fusions, compi
 40% faster (a trainer's ``run_chunk``: 17 s -> 10 s; tests/test_train.py with
 tests/test_grasp.py: 533 s -> 304 s on the 2-core machine). Arithmetic is IEEE float32
 under both; the two emitters approximate exp, log and tanh differently within float32
-round-off, below every tolerance here. An XLA_FLAGS from outside that sets the option
+round-off, below every tolerance here. jaxlib 0.11 has no such option (its XLA aborts on the
+unknown flag), so the flag is set only under older versions. An XLA_FLAGS from outside that sets the option
 keeps it; the flag names an XLA:CPU option and leaves a GPU backend alone.
 
 Shared helpers: tests/cli_driver.py runs many command lines of one script in one
@@ -72,8 +73,13 @@ def _share_compiled_programs():
 def _compile_with_the_elemental_emitter():
   """Appends --xla_cpu_use_fusion_emitters=false to XLA_FLAGS (module docstring).
 
-  XLA reads XLA_FLAGS when the first backend starts, after this conftest has run.
+  XLA reads XLA_FLAGS when the first backend starts, after this conftest has run. jaxlib
+  0.11 no longer has the option, and XLA aborts the process at start on an unknown flag in
+  XLA_FLAGS (every test, and every command line the tests run, dies silently), so the flag
+  is added only under an older jaxlib.
   """
+  if jax.__version_info__ >= (0, 11):
+    return
   flags = os.environ.get("XLA_FLAGS", "")
   if "xla_cpu_use_fusion_emitters" not in flags:
     os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_use_fusion_emitters=false".strip()

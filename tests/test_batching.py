@@ -45,8 +45,10 @@ def test_inside_a_vmapped_scan_and_unbatched_inputs():
     out = jax.jit(jax.vmap(chunk))(x)
     assert (24, 2) in shapes
     np.testing.assert_allclose(out, x * 1.2 ** 3, rtol=1e-5)
-    # the same x for every vmapped member: computed once, returned unbatched
+    # the same x for every vmapped member: computed once, returned unbatched (a fresh function:
+    # jax >= 0.11 reuses the trace of ``merged`` at (6, 2) from the vmapped scan above)
     shapes.clear()
+    merged = merge_vmap_axes(_simulator(shapes))
     r = jax.vmap(lambda s, y: s * merged(y)[0]["r"], in_axes=(0, None))(jnp.arange(3.0), x[0])
     assert shapes == [(6, 2)] and r.shape == (3, 6)
 

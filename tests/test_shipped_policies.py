@@ -54,8 +54,11 @@ def test_shipped_policy_top_samples_succeed(name):
 # grasp3), and float32 on another x86 CPU (its vectorised exp / log) differs from the recorded
 # values by up to 3.0e-4, so log-densities are compared to 1e-3, far below what a changed
 # parameter or layer order moves (order 1).
+# The samples themselves: float32 on an H200 (jax 0.11) differs from the recorded CPU samples by
+# up to 3.6e-5 (grasp7), so they are compared to 2e-4.
 REFERENCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "shipped_policy_samples.npz")
 LOG_P_ATOL = 1e-3
+X_ATOL = 2e-4
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
@@ -64,7 +67,7 @@ def test_shipped_policy_reproduces_its_recorded_samples(name):
     ref = np.load(REFERENCE)
     _, built, state = load_run(os.path.join(MODELS, name))
     x, log_p = jax.jit(built.flow.sample_and_log_prob, static_argnums=2)(state.flow_params, jax.random.key(0), 4096)
-    np.testing.assert_allclose(np.asarray(x)[:256], ref[f"{name}_x"], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(x)[:256], ref[f"{name}_x"], rtol=0, atol=X_ATOL)
     np.testing.assert_allclose(np.asarray(log_p)[:256], ref[f"{name}_log_p"], rtol=0, atol=LOG_P_ATOL)
     # log_prob (the inverse pass) at 256 points drawn uniformly in the box
     lp = jax.jit(built.flow.log_prob)(state.flow_params, ref[f"{name}_points"])

@@ -233,10 +233,13 @@ def test_mixture_evaluate_on_exact_tempered_samples(name):
         xs, alphas = jnp.stack([x, 1.1 * x]), jnp.array([0.5, 1.0], jnp.float32)
         batched = jax.jit(jax.vmap(lambda k, y, a: target.evaluate(k, y, log_p, a)))(
             keys, xs, alphas)
+        # On a GPU the batched and the single program are compiled apart and XLA may pick other
+        # kernels for them: forward_kl differed by 4.8e-4 (1.8e-3 relative) on an H200, jax 0.11.
+        tol = dict(rtol=1e-5, atol=1e-6) if jax.default_backend() == "cpu" else dict(rtol=5e-3, atol=1e-3)
         for i in range(2):
             single = evaluate(keys[i], xs[i], log_p, alphas[i])
             for key, value in single.items():
-                np.testing.assert_allclose(batched[key][i], value, rtol=1e-5, atol=1e-6)
+                np.testing.assert_allclose(batched[key][i], value, **tol)
 
 
 # ------------------------------------------------------------------------------ planar
