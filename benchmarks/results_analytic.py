@@ -179,6 +179,10 @@ _VIPS = Experiment(
                       hyper=dict(alpha_start=0.5, alpha_end=0.5, inner_iters=48.0)),
               # a narrower policy is one the surrogate can fit (planar_vips.md, surrogate_fit.py)
               Variant("alpha02", hyper=dict(alpha_start=0.2, alpha_end=0.2)),
+              # the I-projection alone at α = 0.2: what moves the tips, the surrogate or the buffer?
+              Variant("alpha02_beta0", hyper=dict(alpha_start=0.2, alpha_end=0.2, beta=0.0)),
+              # ... and a five times stronger pull towards the buffer
+              Variant("alpha02_beta5", hyper=dict(alpha_start=0.2, alpha_end=0.2, beta=5.0)),
               # the M-projection aimed at the σ-scaled I-projection's own target q̃^(1/(α s))
               Variant("alpha02_sw", config=dict(tempered_weights=True, scaled_weights=True),
                       hyper=dict(alpha_start=0.2, alpha_end=0.2))),

@@ -25,6 +25,9 @@ and one solution family of each vertical goal has x_1 near +-2.95.
 Yardsticks (``evaluate``; the reference is the exact posterior, alpha = 1):
   * ``near_goal_share``: share of samples with the tip within 0.05 of some goal;
   * ``goal_shares`` (K,): share of all samples within 0.05 of goal k;
+  * ``nearest_goal_shares`` (K,): share of all samples whose tip is nearer goal k than any other
+    goal, at any distance: the goal each sample heads for, so a policy far from every goal shows
+    which goals it still spreads over and when it gives one up;
   * ``goals_covered``: number of goals holding >= 1/(2K) of all samples (1/8 for four goals,
     METHOD §6's coverage rule in counts);
   * ``tip_distance_median``: median over samples of the distance to the nearest goal;
@@ -145,7 +148,7 @@ def make_planar_vips(*, n_links: int = 10, goals: str = "four") -> Target:
     """``planar_vips``: the VIPS / GMMVI planar robot (module docstring); box +-6 prior std.
 
     evaluate(key, x (S, n), log_prob_fn, alpha) returns near_goal_share, goal_shares (K,),
-    goals_covered, tip_distance_median, mmd2 and mmd2_ref_ref (module docstring).
+    nearest_goal_shares (K,), goals_covered, tip_distance_median, mmd2 and mmd2_ref_ref (module docstring).
     """
     if isinstance(n_links, bool) or not isinstance(n_links, (int, np.integer)) or n_links < 2:
         raise ValueError(f"n_links must be an int >= 2, got {n_links!r}")
@@ -165,10 +168,11 @@ def make_planar_vips(*, n_links: int = 10, goals: str = "four") -> Target:
         s = x.shape[0]
         nearest, dist = vips_nearest_goal(x, goals32)
         near = dist < VIPS_NEAR_RADIUS
-        counts = jnp.sum((nearest[:, None] == jnp.arange(num_goals)[None]) & near[:, None], 0)
-        counts = counts.astype(jnp.float32)
+        heading = nearest[:, None] == jnp.arange(num_goals)[None]  # (S, K)
+        counts = jnp.sum(heading & near[:, None], 0).astype(jnp.float32)
         out = {"near_goal_share": jnp.mean(near.astype(jnp.float32)),
                "goal_shares": counts / s,
+               "nearest_goal_shares": jnp.mean(heading.astype(jnp.float32), 0),
                "goals_covered": jnp.sum(counts >= s / (2.0 * num_goals)).astype(jnp.float32),
                "tip_distance_median": jnp.median(dist)}
         if reference is None:

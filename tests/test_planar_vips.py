@@ -86,12 +86,15 @@ def test_evaluate_on_hand_made_samples():
     out = evaluate(jax.random.key(0), x, None, jnp.float32(0.5))
     assert float(out["near_goal_share"]) == 0.5
     np.testing.assert_allclose(out["goal_shares"], [0.375, 0.0, 0.125, 0.0])
+    # the straight arms (tip (10, 0), 3 away) head for (7, 0) too
+    np.testing.assert_allclose(out["nearest_goal_shares"], [0.875, 0.0, 0.125, 0.0])
     assert float(out["goals_covered"]) == 2.0  # 30 and 10 of 80 reach 80 / 8
     assert abs(float(out["tip_distance_median"]) - 1.5) < 1e-5
     assert math.isnan(float(out["mmd2"]))  # the reference is the posterior itself, alpha = 1
     one = jax.jit(envs.make_target("planar_vips", goals="one").evaluate, static_argnums=2)(
         jax.random.key(0), x, None, 1.0)
     np.testing.assert_allclose(one["goal_shares"], [0.375])
+    np.testing.assert_allclose(one["nearest_goal_shares"], [1.0])
     assert float(one["goals_covered"]) == 0.0  # 30 of 80 is below half of all samples
 
 
