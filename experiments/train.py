@@ -53,7 +53,7 @@ from experiments import configs
 from experiments.records import read_jsonl, write_json
 from flowps_jax import checkpoint as ckpt
 
-__all__ = ["train", "default_workdir", "read_jsonl", "flags_config", "plot_context", "main"]
+__all__ = ["train", "default_workdir", "flags_config", "plot_context", "main"]
 
 
 def default_workdir(cfg: configs.RunConfig) -> str:
