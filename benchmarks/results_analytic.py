@@ -183,6 +183,9 @@ _VIPS = Experiment(
               Variant("alpha02_beta0", hyper=dict(alpha_start=0.2, alpha_end=0.2, beta=0.0)),
               # ... and a five times stronger pull towards the buffer
               Variant("alpha02_beta5", hyper=dict(alpha_start=0.2, alpha_end=0.2, beta=5.0)),
+              # METHOD's weights normalised within 8 k-means groups of the buffer, 1/8 each: a pull
+              # towards each group's best entry instead of the buffer's best alone
+              Variant("alpha02_g8", config=dict(weight_groups=8), hyper=dict(alpha_start=0.2, alpha_end=0.2)),
               # the M-projection aimed at the σ-scaled I-projection's own target q̃^(1/(α s))
               Variant("alpha02_sw", config=dict(tempered_weights=True, scaled_weights=True),
                       hyper=dict(alpha_start=0.2, alpha_end=0.2))),

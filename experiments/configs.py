@@ -96,6 +96,8 @@ class RunConfig:
     batch: int = _f(2000, "samples (reward evaluations) per epoch, N")
     inner_iters: int = _f(12, "surrogate steps per epoch, I")
     flow_steps: int = _f(1, "flow Adam steps per epoch on the epoch's surrogate and buffer, K (thesis: 1)")
+    weight_groups: int = _f(0, "importance weights normalised within K k-means groups of the buffer, each "
+                               "group 1/K of the M-projection (0: METHOD's, over the whole buffer)")
     fresh_inner_samples: bool = _f(False, "thesis variant: a fresh batch for every inner step")
     buffer_size: int = _f(256, "replay buffer size M")
     surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
@@ -203,6 +205,9 @@ def validate(cfg: RunConfig) -> RunConfig:
     if isinstance(cfg.pretrain_steps, bool) or not isinstance(cfg.pretrain_steps, (int, np.integer)) \
             or cfg.pretrain_steps < 0:
         raise ConfigError(f"--pretrain_steps must be an integer >= 0, got {cfg.pretrain_steps!r}")
+    if isinstance(cfg.weight_groups, bool) or not isinstance(cfg.weight_groups, (int, np.integer)) \
+            or cfg.weight_groups < 0:
+        raise ConfigError(f"--weight_groups must be an integer >= 0, got {cfg.weight_groups!r}")
     hidden = tuple(cfg.surrogate_hidden)
     if not hidden or not all(isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 1
                              for h in hidden):
@@ -385,7 +390,8 @@ def train_config(cfg: RunConfig, **overrides):
               scaled_weights=cfg.scaled_weights,
               flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context,
               reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
-              context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps)
+              context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps,
+              weight_groups=cfg.weight_groups)
     kw.update(overrides)
     return TrainConfig(**kw)
 

@@ -42,13 +42,24 @@ __all__ = [
 ]
 
 
-def importance_weights(r: ArrayLike, log_p: ArrayLike, valid: ArrayLike) -> jnp.ndarray:
+def importance_weights(r: ArrayLike, log_p: ArrayLike, valid: ArrayLike, groups: ArrayLike | None = None,
+                       num_groups: int = 0) -> jnp.ndarray:
     """Self-normalised importance weights w = softmax(r − log p) over the valid entries.
+
+    With ``groups`` (a_j in {0..K−1}, e.g. ``clusters.kmeans_groups`` of the buffer; a
+    project option, not METHOD.md's) the softmax is taken within each group and every
+    non-empty group G_k gets the same total:
+
+        w_j = softmax_{i ∈ G_{a_j}}(r_i − log p_i)_j / K_nonempty,
+
+    so a sharp reward's weights are one-hot on each group's best entry instead of on the
+    buffer's best (with K = 1 it is METHOD.md's weight).
 
     Args:
       r: (M,) rewards r(b_j) = log q̃(b_j) of the buffer entries.
       log_p: (M,) policy log-densities log p(b_j; θ).
       valid: (M,) bool; invalid entries get weight 0.
+      groups: optional (M,) int groups; ``num_groups`` K (static) must then be given.
 
     Returns:
       (M,) weights, summing to 1 over the valid entries (all zeros when none is
@@ -58,11 +69,22 @@ def importance_weights(r: ArrayLike, log_p: ArrayLike, valid: ArrayLike) -> jnp.
     log_p = jnp.asarray(log_p, jnp.float32)
     valid = jnp.asarray(valid, bool)
     logits = jnp.where(valid, r - log_p, -jnp.inf)
-    top = jnp.max(logits)
+    if groups is None:
+        top = jnp.max(logits)
+        top = jnp.where(jnp.isfinite(top), top, 0.0)
+        unnorm = jnp.where(valid, jnp.exp(logits - top), 0.0)
+        total = jnp.sum(unnorm)
+        w = unnorm / jnp.where(total > 0, total, 1.0)
+        return jax.lax.stop_gradient(w)
+    if isinstance(num_groups, bool) or not isinstance(num_groups, int) or num_groups < 1:
+        raise ValueError(f"importance_weights with groups needs num_groups, an int >= 1, got {num_groups!r}")
+    member = valid[:, None] & (jnp.asarray(groups)[:, None] == jnp.arange(num_groups))  # (M, K)
+    top = jnp.max(jnp.where(member, logits[:, None], -jnp.inf), axis=0)
     top = jnp.where(jnp.isfinite(top), top, 0.0)
-    unnorm = jnp.where(valid, jnp.exp(logits - top), 0.0)
-    total = jnp.sum(unnorm)
-    w = unnorm / jnp.where(total > 0, total, 1.0)
+    unnorm = jnp.where(member, jnp.exp(jnp.where(member, logits[:, None], 0.0) - top), 0.0)
+    total = jnp.sum(unnorm, axis=0)  # (K,)
+    filled = total > 0
+    w = jnp.sum(unnorm / jnp.where(filled, total, 1.0), axis=1) / jnp.maximum(jnp.sum(filled), 1)
     return jax.lax.stop_gradient(w)
 
 
@@ -105,6 +127,8 @@ def policy_loss(
     weight_temperature: ArrayLike = 1.0,
     context: ArrayLike | None = None,
     buffer_context: ArrayLike | None = None,
+    buffer_groups: ArrayLike | None = None,
+    num_groups: int = 0,
 ) -> tuple[jnp.ndarray, LossParts]:
     """L(θ) of METHOD.md §3 step 5 for one flow; differentiate w.r.t. ``flow_params``.
 
@@ -124,6 +148,8 @@ def policy_loss(
       context (num_samples, C), buffer_context (M, C): a conditional flow's contexts
         (its features) of the loss batch and of the buffer entries; both or neither.
         ``reward_fn`` is then the surrogate at the loss batch's contexts, x -> f(x, c).
+      buffer_groups (M,), num_groups: per-group weights (``importance_weights``); None:
+        METHOD.md's.
 
     Returns:
       (loss, LossParts).
@@ -138,7 +164,8 @@ def policy_loss(
     i_terms = i_projection_terms(log_p, f, alpha)
     log_p_b = flow.log_prob(flow_params, jnp.asarray(buffer_x, jnp.float32), **buffer_kw)
     tau = jnp.asarray(weight_temperature, jnp.float32)
-    w = importance_weights(jnp.asarray(buffer_r, jnp.float32) / tau, log_p_b, buffer_valid)
+    w = importance_weights(jnp.asarray(buffer_r, jnp.float32) / tau, log_p_b, buffer_valid,
+                           buffer_groups, num_groups)
     m_terms = m_projection_terms(log_p_b, w, buffer_valid)
     i_loss = jnp.mean(i_terms)
     m_loss = jnp.sum(m_terms)

@@ -15,7 +15,8 @@ One epoch (METHOD.md §3), with N = ``TrainConfig.batch_size`` and I inner steps
 5. L(θ) = mean_n[α(t) log p(x_n) − s·f(x_n)] + β(t) Σ_j w_j (−log p(b_j)) on a fresh
    reparameterised batch, s = max(σ, 1) if ``unscale`` else 1 (§6.1), and
    w = softmax(r(b)/τ − log p(b)), τ = 1 (METHOD) or α(t) (``tempered_weights``),
-   times s when ``scaled_weights`` (the σ-scaled loss's own temperature);
+   times s when ``scaled_weights`` (the σ-scaled loss's own temperature), normalised
+   within k-means groups of the buffer with ``weight_groups`` (``flowps_jax.clusters``);
 6. one Adam step on θ (skipped, and counted, if the gradient is not finite);
    ``TrainConfig.flow_steps`` = K repeats steps 5-6 K times on fresh loss batches with
    the same surrogate and buffer (K = 1 is the thesis's).
@@ -59,6 +60,7 @@ import optax
 from jax.typing import ArrayLike
 
 from flowps_jax.buffer import PC_MAX, BufferState, make_buffer, pc_from_radius, radius_from_pc
+from flowps_jax.clusters import kmeans_groups
 from flowps_jax.losses import policy_loss
 from flowps_jax.pretrain import pretrain_uniform
 from flowps_jax.schedules import (alpha_schedule, beta_ramp_factor, beta_schedule, curriculum_schedule,
@@ -334,6 +336,12 @@ class TrainConfig:
       Pre-training keeps c ~ ρ: its target U(B) is the same at every context, so it has
       no symmetry to break, and it starts the flow near uniform at every context the
       curriculum reaches later. ``evaluate`` keeps the target's held-out contexts.
+    weight_groups: K; 0 (default) is METHOD.md's importance weights over the whole buffer.
+      K >= 1 partitions the buffer every epoch into K groups by k-means in the buffer's
+      metric (``clusters.kmeans_groups``) and normalises the weights within each group, every
+      non-empty group carrying 1 / K_nonempty of the M-projection (project option,
+      METHOD.md §9: on a sharp reward METHOD's weights are one-hot on the buffer's best entry
+      and pull the whole policy onto its mode; per group they pull towards each group's best).
     """
 
     batch_size: int = 2000
@@ -364,6 +372,7 @@ class TrainConfig:
     context_curriculum: Optional[tuple] = None
     beta_ramp: Optional[tuple] = None
     flow_steps: int = 1
+    weight_groups: int = 0
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -378,6 +387,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.batch_size={self.batch_size} must be a multiple of "
                              f"actions_per_context={self.actions_per_context}")
         pos_int("pretrain_steps", 0)
+        pos_int("weight_groups", 0)
         if self.loss_batch_size is not None:
             pos_int("loss_batch_size")
         if self.buffer_prefilter not in (None, -1):
@@ -525,6 +535,9 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         joint_low = np.concatenate([low, np.asarray(target.feature_low, np.float32)])
         joint_high = np.concatenate([high, np.asarray(target.feature_high, np.float32)])
     box = dict(low=joint_low, high=joint_high) if config.buffer_metric == "box" else {}
+    # the buffer's metric, for the groups of ``config.weight_groups``: the box onto [-1, 1]^D, or raw
+    box_centre = ((joint_high + joint_low) / 2.0 if box else np.zeros(joint_dim)).astype(np.float32)
+    box_half = ((joint_high - joint_low) / 2.0 if box else np.ones(joint_dim)).astype(np.float32)
     buffer = make_buffer(config.buffer_size, joint_dim, prefilter=config.buffer_prefilter,
                          method=config.buffer_method, **box)
     surrogate = make_surrogate(joint_dim, hidden=config.surrogate_hidden, activation=config.surrogate_activation,
@@ -687,6 +700,10 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         # each buffer pair keeps its own context; the loss batch draws fresh ones every step
         buffer_x = new_buffer.x[:, :dim] if contextual else new_buffer.x
         buffer_kw = dict(buffer_context=new_buffer.x[:, dim:]) if contextual else {}
+        if config.weight_groups:
+            groups = kmeans_groups((new_buffer.x - box_centre) / box_half, new_buffer.valid,
+                                   config.weight_groups)
+            buffer_kw = dict(buffer_kw, buffer_groups=groups, num_groups=config.weight_groups)
         weight_temperature = temperature * (alpha if config.tempered_weights else 1.0)
         if config.scaled_weights:  # the σ-scaled loss's own temperature, α T s
             weight_temperature = weight_temperature * fit["scale"]
