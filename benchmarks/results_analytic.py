@@ -186,6 +186,16 @@ _VIPS = Experiment(
               # METHOD's weights normalised within 8 k-means groups of the buffer, 1/8 each: a pull
               # towards each group's best entry instead of the buffer's best alone
               Variant("alpha02_g8", config=dict(weight_groups=8), hyper=dict(alpha_start=0.2, alpha_end=0.2)),
+              # ... with β = K, so that every group pulls as hard as alpha02's one entry
+              Variant("alpha02_g8_b8", config=dict(weight_groups=8),
+                      hyper=dict(alpha_start=0.2, alpha_end=0.2, beta=8.0)),
+              Variant("alpha02_g4_b4", config=dict(weight_groups=4),
+                      hyper=dict(alpha_start=0.2, alpha_end=0.2, beta=4.0)),
+              # ... groups of the buffer's 32 best entries only
+              Variant("alpha02_g4_e32", config=dict(weight_groups=4, weight_group_elite=32),
+                      hyper=dict(alpha_start=0.2, alpha_end=0.2)),
+              Variant("alpha02_g4_e32_b4", config=dict(weight_groups=4, weight_group_elite=32),
+                      hyper=dict(alpha_start=0.2, alpha_end=0.2, beta=4.0)),
               # the M-projection aimed at the σ-scaled I-projection's own target q̃^(1/(α s))
               Variant("alpha02_sw", config=dict(tempered_weights=True, scaled_weights=True),
                       hyper=dict(alpha_start=0.2, alpha_end=0.2))),

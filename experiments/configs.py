@@ -98,6 +98,8 @@ class RunConfig:
     flow_steps: int = _f(1, "flow Adam steps per epoch on the epoch's surrogate and buffer, K (thesis: 1)")
     weight_groups: int = _f(0, "importance weights normalised within K k-means groups of the buffer, each "
                                "group 1/K of the M-projection (0: METHOD's, over the whole buffer)")
+    weight_group_elite: int = _f(0, "with --weight_groups: group only the buffer's E best entries, the "
+                                    "rest weight 0 (0: the whole buffer)")
     fresh_inner_samples: bool = _f(False, "thesis variant: a fresh batch for every inner step")
     buffer_size: int = _f(256, "replay buffer size M")
     surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
@@ -208,6 +210,11 @@ def validate(cfg: RunConfig) -> RunConfig:
     if isinstance(cfg.weight_groups, bool) or not isinstance(cfg.weight_groups, (int, np.integer)) \
             or cfg.weight_groups < 0:
         raise ConfigError(f"--weight_groups must be an integer >= 0, got {cfg.weight_groups!r}")
+    if isinstance(cfg.weight_group_elite, bool) or not isinstance(cfg.weight_group_elite, (int, np.integer)) \
+            or cfg.weight_group_elite < 0:
+        raise ConfigError(f"--weight_group_elite must be an integer >= 0, got {cfg.weight_group_elite!r}")
+    if cfg.weight_group_elite and not cfg.weight_groups:
+        raise ConfigError("--weight_group_elite needs --weight_groups >= 1")
     hidden = tuple(cfg.surrogate_hidden)
     if not hidden or not all(isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 1
                              for h in hidden):
@@ -391,7 +398,7 @@ def train_config(cfg: RunConfig, **overrides):
               flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context,
               reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
               context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps,
-              weight_groups=cfg.weight_groups)
+              weight_groups=cfg.weight_groups, weight_group_elite=cfg.weight_group_elite)
     kw.update(overrides)
     return TrainConfig(**kw)
 

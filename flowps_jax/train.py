@@ -342,6 +342,10 @@ class TrainConfig:
       non-empty group carrying 1 / K_nonempty of the M-projection (project option,
       METHOD.md §9: on a sharp reward METHOD's weights are one-hot on the buffer's best entry
       and pull the whole policy onto its mode; per group they pull towards each group's best).
+    weight_group_elite: E; 0 (default) groups the whole buffer. E >= 1 (with ``weight_groups``)
+      groups only the E valid entries of highest reward and gives the rest weight 0, so that
+      every group's best is among the buffer's best (project option: on ``planar_vips`` the
+      groups of the whole buffer keep every goal's family but pull mostly towards poor entries).
     """
 
     batch_size: int = 2000
@@ -373,6 +377,7 @@ class TrainConfig:
     beta_ramp: Optional[tuple] = None
     flow_steps: int = 1
     weight_groups: int = 0
+    weight_group_elite: int = 0
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -388,6 +393,9 @@ class TrainConfig:
                              f"actions_per_context={self.actions_per_context}")
         pos_int("pretrain_steps", 0)
         pos_int("weight_groups", 0)
+        pos_int("weight_group_elite", 0)
+        if self.weight_group_elite and not self.weight_groups:
+            raise ValueError("TrainConfig.weight_group_elite needs weight_groups >= 1")
         if self.loss_batch_size is not None:
             pos_int("loss_batch_size")
         if self.buffer_prefilter not in (None, -1):
@@ -700,8 +708,13 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         # each buffer pair keeps its own context; the loss batch draws fresh ones every step
         buffer_x = new_buffer.x[:, :dim] if contextual else new_buffer.x
         buffer_kw = dict(buffer_context=new_buffer.x[:, dim:]) if contextual else {}
+        buffer_valid = new_buffer.valid
         if config.weight_groups:
-            groups = kmeans_groups((new_buffer.x - box_centre) / box_half, new_buffer.valid,
+            if config.weight_group_elite:
+                elite = min(config.weight_group_elite, config.buffer_size)
+                _, best = jax.lax.top_k(jnp.where(buffer_valid, new_buffer.r, -jnp.inf), elite)
+                buffer_valid = buffer_valid & jnp.zeros_like(buffer_valid).at[best].set(True)
+            groups = kmeans_groups((new_buffer.x - box_centre) / box_half, buffer_valid,
                                    config.weight_groups)
             buffer_kw = dict(buffer_kw, buffer_groups=groups, num_groups=config.weight_groups)
         weight_temperature = temperature * (alpha if config.tempered_weights else 1.0)
@@ -727,7 +740,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
                 return policy_loss(
                     params, step_key, flow=flow, reward_fn=reward_fn, num_samples=n_loss,
                     alpha=alpha, beta=beta, buffer_x=buffer_x, buffer_r=new_buffer.r,
-                    buffer_valid=new_buffer.valid,
+                    buffer_valid=buffer_valid,
                     weight_temperature=weight_temperature,
                     **context_kw)
 

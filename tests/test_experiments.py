@@ -259,7 +259,7 @@ def test_config_validation_and_flags():
            dict(surrogate_hidden=(0,)), dict(box_low=(0.0,)), dict(box_low=(1.0, 0.0), box_high=(0.0, 1.0)),
            dict(flow_lr_decay=(1.0, 2.0)), dict(flow_lr_decay=(1.0, 0.0, 0.5)), dict(flow_lr_decay=(1.0, 2.0, 2.0)),
            dict(flow_lr_decay=("a", 2.0, 0.5)), dict(reward_temperature=(0.5, 0.0, 10.0)), dict(beta_ramp=(0.0, 10.0)),
-           dict(flow_steps=0), dict(scaled_weights=True, unscale=True), dict(weight_groups=-1),
+           dict(flow_steps=0), dict(scaled_weights=True, unscale=True), dict(weight_groups=-1), dict(weight_group_elite=8),
            dict(reward_temperature=(10.0, 0.0)), dict(context_curriculum=(1.5, 10.0)),
            dict(context_curriculum=(0.1, 0.0)), dict(context_curriculum=(0.1,))]
     for kw in bad:
@@ -268,7 +268,7 @@ def test_config_validation_and_flags():
     # a work directory written before a field existed resumes when the field keeps its default
     old = configs.RunConfig().to_dict()
     del old["flow_lr_decay"], old["tempered_weights"], old["reward_temperature"], old["context_curriculum"], old["beta_ramp"]
-    del old["flow_steps"], old["scaled_weights"], old["weight_groups"]
+    del old["flow_steps"], old["scaled_weights"], old["weight_groups"], old["weight_group_elite"]
     assert configs.saved_identity(old) == configs.RunConfig().identity()
     assert configs.saved_identity({**old, "bogus": 1})["bogus"] == 1  # unreadable: compared as stored
     with pytest.raises(configs.ConfigError, match="takes no argument"):

@@ -112,18 +112,25 @@ def test_grouped_importance_weights_against_closed_form():
 
 
 def test_trainer_weight_groups():
-    """K = 1 reproduces METHOD's weights (the same run); K = 4 runs, moves θ and stays finite."""
+    """K = 1 reproduces METHOD's weights (the same run); K = 4 runs, moves θ and stays finite;
+    an elite as large as the buffer is the whole buffer, a smaller one another run."""
     with pytest.raises(ValueError, match="weight_groups"):
         TrainConfig(weight_groups=-1)
+    with pytest.raises(ValueError, match="weight_group_elite needs weight_groups"):
+        TrainConfig(weight_group_elite=8)
     target = envs.make_target("gmm")
     flow = make_flow("affine", target.dim, num_layers=2, hidden=16, depth=1, box=(target.low, target.high))
     cfg = TrainConfig(batch_size=128, inner_iters=3, buffer_size=32)
     hyper = default_hyper(decay_epochs=0.0, beta=2.0, flow_lr=1e-2)  # the M-projection from epoch 0
     runs = {}
-    for k in (0, 1, 4):
-        trainer = make_trainer(flow, target, dataclasses.replace(cfg, weight_groups=k))
+    for k, elite in ((0, 0), (1, 0), (4, 0), (4, 32), (4, 8)):
+        trainer = make_trainer(flow, target, dataclasses.replace(cfg, weight_groups=k, weight_group_elite=elite))
         state = jax.jit(trainer.init)(jax.random.key(3), hyper)
-        runs[k] = jax.jit(trainer.run_chunk, static_argnums=1)(state, 3)
+        runs[k if not elite else (k, elite)] = jax.jit(trainer.run_chunk, static_argnums=1)(state, 3)
+    for a, b, c in zip(*(jax.tree.leaves(runs[k][0].flow_params) for k in (4, (4, 32), (4, 8)))):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, c) for a, c in
+               zip(jax.tree.leaves(runs[4][0].flow_params), jax.tree.leaves(runs[(4, 8)][0].flow_params)))
     for a, b in zip(jax.tree.leaves(runs[0][0].flow_params), jax.tree.leaves(runs[1][0].flow_params)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
     moved = [float(jnp.max(jnp.abs(a - b))) for a, b in
