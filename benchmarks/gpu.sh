@@ -15,6 +15,12 @@
 #   bash benchmarks/gpu.sh screen7 SECONDS [VARIANT] # grasp7, 4 seeds, one program: alpha (default) | shaped |
 #                                                    #   unscale (benchmarks/grasp_ceiling.md)
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
+#   bash benchmarks/gpu.sh physics SECONDS           # grasp_physics yardsticks with MJX agreement and speed
+#                                                    #   (PHYS_PRESETS, default: default,firm_pads_mu15)
+#   bash benchmarks/gpu.sh step7 SECONDS             # grasp_train_step: the grasp7 training step, MJX vs plain
+#                                                    #   MuJoCo, 1 and STEP_SEEDS (4) seeds, merged and nested
+#   bash benchmarks/gpu.sh profile SECONDS           # grasp_profile: mjx.step's phases at 2,000 attempts
+#                                                    #   (PROFILE_TRACE=1: also a jax.profiler trace in $OUT/trace)
 #   bash benchmarks/gpu.sh sample NAME               # gpu_runs/NAME: top-25 x 10 re-tries + de-biased ranking
 #   bash benchmarks/gpu.sh results SECONDS [GROUPS]  # results_analytic: the "results to reach", thesis budget
 #   bash benchmarks/gpu.sh sweeps SECONDS [GROUPS]   # results_analytic: the thesis's sweeps and gmm40
@@ -30,7 +36,7 @@ set -u
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 export PYTHONUNBUFFERED=1
-usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|sim|sample|results|sweeps|tf32 [ARGS]"
+usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
 [ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
 phase=$1; shift
 
@@ -47,7 +53,7 @@ fi
 needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
 case $phase in
   tests|quick) ;;
-  train7|train3|screen7|sim|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
+  train7|train3|screen7|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
   *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
 esac
 
@@ -137,6 +143,25 @@ case $phase in
     timeout "$1" python3 benchmarks/grasp_sim.py --presets=${SIM_PRESETS:-default,it4_ls4,lean,tf32} \
       --batches=2000 --first_only_batches=8192 --agreement=2000 --repeats=3 \
       --json="$out/grasp_sim.jsonl" 2>&1 | grep -v -i warp | tee "$out/grasp_sim.log" | tail -n 14
+    ;;
+  physics)
+    timeout "$1" python3 benchmarks/grasp_physics.py --presets=${PHYS_PRESETS:-default,firm_pads_mu15} \
+      --attempts=500 --mjx --chunk=2000 --time_batch=2000 --repeats=3 --json="$out/physics.jsonl" 2>&1 \
+      | grep -v -i warp | tee "$out/physics.log" | tail -n 14
+    ;;
+  step7)
+    timeout "$1" python3 benchmarks/grasp_train_step.py --preset=${STEP_PRESET:-default} --epochs=5 \
+      --seeds=${STEP_SEEDS:-4} --nested --json="$out/train_step.jsonl" 2>&1 | grep -v -i warp \
+      | tee "$out/train_step.log" | tail -n 10
+    ;;
+  profile)
+    trace=(); [ "${PROFILE_TRACE:-0}" = 1 ] && trace=(--trace="$out/trace")
+    for actions in near uniform; do
+      timeout $(($1 / 2)) python3 benchmarks/grasp_profile.py --preset=${STEP_PRESET:-default} --batch=2000 \
+        --actions=$actions --json="$out/profile.jsonl" "${trace[@]}" 2>&1 | grep -v -i warp \
+        | tee "$out/profile_$actions.log" | tail -n 11
+      trace=()
+    done
     ;;
   sample)
     python3 -m experiments.sample --workdir="gpu_runs/$1" --num_samples=2000 --reevaluate \
