@@ -196,6 +196,10 @@ _VIPS = Experiment(
                       hyper=dict(alpha_start=0.2, alpha_end=0.2)),
               Variant("alpha02_g4_e32_b4", config=dict(weight_groups=4, weight_group_elite=32),
                       hyper=dict(alpha_start=0.2, alpha_end=0.2, beta=4.0)),
+              # the batch's worst 10 % floored at its 10 % quantile before the σ-scaling and the fit,
+              # so that σ and f follow the bulk late in the run, not the flow's far tails
+              Variant("alpha02_floor10", config=dict(reward_floor_quantile=0.1),
+                      hyper=dict(alpha_start=0.2, alpha_end=0.2)),
               # the M-projection aimed at the σ-scaled I-projection's own target q̃^(1/(α s))
               Variant("alpha02_sw", config=dict(tempered_weights=True, scaled_weights=True),
                       hyper=dict(alpha_start=0.2, alpha_end=0.2))),

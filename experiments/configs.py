@@ -98,6 +98,8 @@ class RunConfig:
     flow_steps: int = _f(1, "flow Adam steps per epoch on the epoch's surrogate and buffer, K (thesis: 1)")
     weight_groups: int = _f(0, "importance weights normalised within K k-means groups of the buffer, each "
                                "group 1/K of the M-projection (0: METHOD's, over the whole buffer)")
+    reward_floor_quantile: float = _f(0.0, "floor the batch's rewards at this quantile before the σ-scaling and "
+                                           "the surrogate fit (0: off; the buffer keeps raw rewards)")
     weight_group_elite: int = _f(0, "with --weight_groups: group only the buffer's E best entries, the "
                                     "rest weight 0 (0: the whole buffer)")
     fresh_inner_samples: bool = _f(False, "thesis variant: a fresh batch for every inner step")
@@ -213,6 +215,9 @@ def validate(cfg: RunConfig) -> RunConfig:
     if isinstance(cfg.weight_group_elite, bool) or not isinstance(cfg.weight_group_elite, (int, np.integer)) \
             or cfg.weight_group_elite < 0:
         raise ConfigError(f"--weight_group_elite must be an integer >= 0, got {cfg.weight_group_elite!r}")
+    q = cfg.reward_floor_quantile
+    if isinstance(q, bool) or not isinstance(q, (int, float, np.floating)) or not 0 <= q < 1:
+        raise ConfigError(f"--reward_floor_quantile must be in [0, 1) (0: off), got {q!r}")
     if cfg.weight_group_elite and not cfg.weight_groups:
         raise ConfigError("--weight_group_elite needs --weight_groups >= 1")
     hidden = tuple(cfg.surrogate_hidden)
@@ -398,7 +403,8 @@ def train_config(cfg: RunConfig, **overrides):
               flow_lr_decay=cfg.flow_lr_decay, actions_per_context=cfg.actions_per_context,
               reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
               context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps,
-              weight_groups=cfg.weight_groups, weight_group_elite=cfg.weight_group_elite)
+              weight_groups=cfg.weight_groups, weight_group_elite=cfg.weight_group_elite,
+              reward_floor_quantile=float(cfg.reward_floor_quantile) or None)
     kw.update(overrides)
     return TrainConfig(**kw)
 

@@ -29,7 +29,7 @@ import numpy as np
 import optax
 from jax.typing import ArrayLike
 
-__all__ = ["MLP", "Surrogate", "make_surrogate", "scale_rewards", "ACTIVATIONS"]
+__all__ = ["MLP", "Surrogate", "make_surrogate", "scale_rewards", "floor_rewards", "ACTIVATIONS"]
 
 ACTIVATIONS: dict[str, Callable[[jnp.ndarray], jnp.ndarray]] = {
     "silu": nn.silu,
@@ -66,6 +66,19 @@ def scale_rewards(r: ArrayLike) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     sigma = jnp.std(r)
     scale = jnp.where(sigma > 1.0, sigma, 1.0)
     return r / scale, sigma, scale
+
+
+def floor_rewards(r: ArrayLike, quantile: float) -> jnp.ndarray:
+    """Rewards floored at their own q-quantile, r_c = max(r, Q_q(r)) (project option).
+
+    For the fit only (``TrainConfig.reward_floor_quantile``): the batch's worst fraction q all
+    get the value of its q-quantile, so a few samples far out in the policy's tails (rewards
+    10^3-10^5 below the bulk on a sharp target) no longer set σ = std(r) of the σ-scaling, nor
+    take the squared-error fit of f away from the bulk where the policy is. The order of the
+    rewards above the quantile is kept.
+    """
+    r = jnp.asarray(r, jnp.float32)
+    return jnp.maximum(r, jnp.quantile(r, quantile))
 
 
 class Surrogate(NamedTuple):

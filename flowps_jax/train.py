@@ -6,7 +6,8 @@ One epoch (METHOD.md §3), with N = ``TrainConfig.batch_size`` and I inner steps
    non-finite rewards are replaced by the batch's lowest finite reward (or
    ``TrainConfig.nonfinite_floor``) before anything else sees them, counted, and
    kept out of the buffer;
-2. scale: σ = std(r), r̂ = r / max(σ, 1) (§4.3);
+2. scale: σ = std(r), r̂ = r / max(σ, 1) (§4.3), the rewards first floored at their
+   q-quantile with ``reward_floor_quantile``;
 3. fit the surrogate f to (x, r̂) with I Adam steps, warm-started from the last epoch
    (``fresh_inner_samples=True``: the thesis's variant, a fresh batch of N samples —
    and N reward evaluations — for each of the I steps);
@@ -65,7 +66,7 @@ from flowps_jax.losses import policy_loss
 from flowps_jax.pretrain import pretrain_uniform
 from flowps_jax.schedules import (alpha_schedule, beta_ramp_factor, beta_schedule, curriculum_schedule,
                                    temperature_schedule)
-from flowps_jax.surrogate import ACTIVATIONS, make_surrogate, scale_rewards
+from flowps_jax.surrogate import ACTIVATIONS, floor_rewards, make_surrogate, scale_rewards
 
 __all__ = [
     "Hyper",
@@ -346,6 +347,10 @@ class TrainConfig:
       groups only the E valid entries of highest reward and gives the rest weight 0, so that
       every group's best is among the buffer's best (project option: on ``planar_vips`` the
       groups of the whole buffer keep every goal's family but pull mostly towards poor entries).
+    reward_floor_quantile: None (default) or q in (0, 1): step 2 floors the batch's rewards at
+      their q-quantile before the σ-scaling (``surrogate.floor_rewards``), so σ and the fit of f
+      follow the bulk of the batch, not its far tails; the buffer keeps the raw rewards, and the
+      ``sigma`` metric is then the floored batch's (project option, METHOD.md §7).
     """
 
     batch_size: int = 2000
@@ -378,6 +383,7 @@ class TrainConfig:
     flow_steps: int = 1
     weight_groups: int = 0
     weight_group_elite: int = 0
+    reward_floor_quantile: Optional[float] = None
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -394,6 +400,10 @@ class TrainConfig:
         pos_int("pretrain_steps", 0)
         pos_int("weight_groups", 0)
         pos_int("weight_group_elite", 0)
+        q = self.reward_floor_quantile
+        if q is not None and (isinstance(q, bool) or not isinstance(q, (int, float, np.floating))
+                              or not 0 < q < 1):
+            raise ValueError(f"TrainConfig.reward_floor_quantile must be in (0, 1) or None, got {q!r}")
         if self.weight_group_elite and not self.weight_groups:
             raise ValueError("TrainConfig.weight_group_elite needs weight_groups >= 1")
         if self.loss_batch_size is not None:
@@ -639,6 +649,12 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             reward_scale=jnp.array(1.0, jnp.float32),
             num_evaluations=zero, nonfinite_total=zero, skipped_updates=zero)
 
+    def fit_scale(r):
+        """Step 2: (r̂, σ, s) of the batch, floored first with ``config.reward_floor_quantile``."""
+        if config.reward_floor_quantile is not None:
+            r = floor_rewards(r, config.reward_floor_quantile)
+        return scale_rewards(r)
+
     def fit_step_inputs(state: TrainState, key: jax.Array):
         """Steps 1-3: sample, evaluate, scale, fit. Returns the pieces later steps need."""
         hyper = state.hyper
@@ -647,7 +663,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             x, c, e = draw(state.flow_params, key, n, state.epoch)
             x, r, ok, n_bad = evaluate_batch(x, c)
             x = joint(x, e)
-            r_hat, sigma, scale = scale_rewards(r)
+            r_hat, sigma, scale = fit_scale(r)
             w = ok.astype(jnp.float32)
             mse_before = surrogate.mse(state.sur_params, x, r_hat, w)
             if config.exact_reward_gradient:
@@ -669,7 +685,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             x, c, e = draw(state.flow_params, step_key, n, state.epoch)
             x, r, ok, n_bad = evaluate_batch(x, c)
             x = joint(x, e)
-            r_hat, sig, sc = scale_rewards(r)
+            r_hat, sig, sc = fit_scale(r)
             w = ok.astype(jnp.float32)
             if config.exact_reward_gradient:
                 sp_new, so_new, loss = sp, so, surrogate.mse(sp, x, r_hat, w)

@@ -238,7 +238,7 @@ def test_config_validation_and_flags():
     fv(["prog", "--target=planar", "--target_kwargs=n_links=7,prior=True", "--surrogate_hidden=32,16",
         "--box_low=-1,-1,-1,-1,-1,-1,-1", "--box_high=1,1,1,1,1,1,1", "--beta=10", "--tempered_weights",
         "--flow_lr_decay=100,50,0.1", "--reward_temperature=1e4,0,300", "--context_curriculum=0.02,300",
-        "--beta_ramp=0.1,200", "--flow_steps=4", "--scaled_weights", "--weight_groups=4"])
+        "--beta_ramp=0.1,200", "--flow_steps=4", "--scaled_weights", "--weight_groups=4", "--reward_floor_quantile=0.1"])
     cfg = configs.from_flags(fv)
     assert configs.train_config(cfg).flow_lr_decay == (100.0, 50.0, 0.1)
     assert configs.train_config(cfg).reward_temperature == (1e4, 0.0, 300.0)
@@ -249,6 +249,8 @@ def test_config_validation_and_flags():
     assert configs.train_config(configs.RunConfig()).beta_ramp is None
     assert configs.train_config(cfg).flow_steps == 4 and configs.train_config(configs.RunConfig()).flow_steps == 1
     assert configs.train_config(cfg).weight_groups == 4 and configs.train_config(configs.RunConfig()).weight_groups == 0
+    assert configs.train_config(cfg).reward_floor_quantile == pytest.approx(0.1)
+    assert configs.train_config(configs.RunConfig()).reward_floor_quantile is None
     assert configs.train_config(configs.RunConfig()).flow_lr_decay is None
     assert cfg.target_kwargs == (("n_links", 7), ("prior", True))
     assert configs.train_config(cfg).tempered_weights and not configs.train_config(configs.RunConfig()).tempered_weights
@@ -259,7 +261,7 @@ def test_config_validation_and_flags():
            dict(surrogate_hidden=(0,)), dict(box_low=(0.0,)), dict(box_low=(1.0, 0.0), box_high=(0.0, 1.0)),
            dict(flow_lr_decay=(1.0, 2.0)), dict(flow_lr_decay=(1.0, 0.0, 0.5)), dict(flow_lr_decay=(1.0, 2.0, 2.0)),
            dict(flow_lr_decay=("a", 2.0, 0.5)), dict(reward_temperature=(0.5, 0.0, 10.0)), dict(beta_ramp=(0.0, 10.0)),
-           dict(flow_steps=0), dict(scaled_weights=True, unscale=True), dict(weight_groups=-1), dict(weight_group_elite=8),
+           dict(flow_steps=0), dict(scaled_weights=True, unscale=True), dict(weight_groups=-1), dict(weight_group_elite=8), dict(reward_floor_quantile=1.0),
            dict(reward_temperature=(10.0, 0.0)), dict(context_curriculum=(1.5, 10.0)),
            dict(context_curriculum=(0.1, 0.0)), dict(context_curriculum=(0.1,))]
     for kw in bad:
@@ -268,7 +270,7 @@ def test_config_validation_and_flags():
     # a work directory written before a field existed resumes when the field keeps its default
     old = configs.RunConfig().to_dict()
     del old["flow_lr_decay"], old["tempered_weights"], old["reward_temperature"], old["context_curriculum"], old["beta_ramp"]
-    del old["flow_steps"], old["scaled_weights"], old["weight_groups"], old["weight_group_elite"]
+    del old["flow_steps"], old["scaled_weights"], old["weight_groups"], old["weight_group_elite"], old["reward_floor_quantile"]
     assert configs.saved_identity(old) == configs.RunConfig().identity()
     assert configs.saved_identity({**old, "bogus": 1})["bogus"] == 1  # unreadable: compared as stored
     with pytest.raises(configs.ConfigError, match="takes no argument"):

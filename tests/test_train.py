@@ -54,6 +54,27 @@ def test_scale_rewards_rule():
     assert float(scale) == 1.0
 
 
+def test_floor_rewards_and_the_floored_sigma(gmm_run):
+    """floor_rewards = max(r, Q_q(r)) (numpy's quantile); in a run, the floored batch's σ is at most
+    the raw batch's (a 1-Lipschitz map never widens a sample) and the buffer keeps raw rewards."""
+    from flowps_jax.surrogate import floor_rewards
+
+    r = np.random.default_rng(0).standard_normal(257).astype(np.float32) ** 3 * 100
+    np.testing.assert_allclose(floor_rewards(r, 0.1), np.maximum(r, np.quantile(r.astype(np.float64), 0.1)),
+                               rtol=1e-5)
+    for bad in (0.0, 1.0, -0.5, True, "0.1"):
+        with pytest.raises(ValueError, match="reward_floor_quantile"):
+            TrainConfig(reward_floor_quantile=bad)
+    target, _, _, init = gmm_run
+    state = init(jax.random.key(4), default_hyper(**_HYPER))
+    flow = _small_flow(target)
+    raw = jax.jit(make_trainer(flow, target, _CFG).epoch)(state, jax.random.key(5))
+    floored = jax.jit(make_trainer(flow, target, dataclasses.replace(_CFG, reward_floor_quantile=0.25)).epoch)(
+        state, jax.random.key(5))
+    assert 0 < float(floored[1]["sigma"]) < float(raw[1]["sigma"])
+    np.testing.assert_array_equal(floored[0].buffer.r, raw[0].buffer.r)  # same samples, raw rewards
+
+
 def test_surrogate_fit_matches_manual_adam_and_reduces_error():
     sur = make_surrogate(2, hidden=(16,), low=[-2.0, -2.0], high=[2.0, 2.0])
     params = sur.init(jax.random.key(0))
