@@ -341,7 +341,7 @@ class TrainConfig:
       K >= 1 partitions the buffer every epoch into K groups by k-means in the buffer's
       metric (``clusters.kmeans_groups``) and normalises the weights within each group, every
       non-empty group carrying 1 / K_nonempty of the M-projection (project option,
-      METHOD.md §9: on a sharp reward METHOD's weights are one-hot on the buffer's best entry
+      METHOD.md §7: on a sharp reward METHOD's weights are one-hot on the buffer's best entry
       and pull the whole policy onto its mode; per group they pull towards each group's best).
     weight_group_elite: E; 0 (default) groups the whole buffer. E >= 1 (with ``weight_groups``)
       groups only the E valid entries of highest reward and gives the rest weight 0, so that
