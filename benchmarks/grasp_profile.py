@@ -36,16 +36,14 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def batch_states(config, x: np.ndarray, at_step: int):
+def batch_states(runner, config, x: np.ndarray, at_step: int):
     """(MJX model, batched MJX data before step ``at_step`` of the attempts x with that step's
-    ctrl, plain MuJoCo's qpos after it (N, nq), float64)."""
+    ctrl, plain MuJoCo's qpos after it (N, nq), float64); ``runner`` is the plain-MuJoCo
+    ``ReferenceRunner`` of ``config``."""
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
 
-    from envs.grasp_reference import ReferenceRunner
-
-    runner = ReferenceRunner(config)
     _, _, _, state0, ctrl = runner.prepare(x)
     if not 0 <= at_step < ctrl.shape[1]:
         raise ValueError(f"--at_step must be in [0, {ctrl.shape[1]}), got {at_step}")
@@ -81,23 +79,22 @@ def phases(m):
 
 
 def time_phases(m, d, repeats: int) -> dict:
-    """name -> (compile s, median s per call) of each phase, vmapped over the batch."""
+    """name -> (compile s, median s per call, the jitted vmapped phase, its output on the batch)."""
     import jax
 
-    outputs, out = {}, {}
+    out = {}
     for name, (fn, start) in phases(m).items():
         batched = jax.jit(jax.vmap(fn))
-        inputs = d if start is None else outputs[start]
+        inputs = d if start is None else out[start][3]
         t0 = time.perf_counter()
         result = jax.block_until_ready(batched(inputs))
         compile_s = time.perf_counter() - t0
-        outputs[name] = result
         times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
             jax.block_until_ready(batched(inputs))
             times.append(time.perf_counter() - t0)
-        out[name] = (compile_s, float(np.median(times)))
+        out[name] = (compile_s, float(np.median(times)), batched, result)
     return out
 
 
@@ -132,29 +129,28 @@ def main(argv=None) -> int:
         parser.error(f"--preset takes one preset, got {args.preset!r}")
     config = dataclasses.replace(grasp.GraspConfig(), **PRESETS[args.preset])
     rng = np.random.default_rng(args.seed)
+    runner = ReferenceRunner(config)
     if args.actions == "uniform":
         x = rng.uniform(GRASP7_LOW, GRASP7_HIGH, (args.batch, 7)).astype(np.float32)
     else:  # penetration-free near-brick attempts, a quarter from each distribution
-        runner = ReferenceRunner(config)
         want = -(-args.batch // len(DISTRIBUTIONS))
         x = np.concatenate([free_actions(runner, dist, want, args.seed + i)
                             for i, dist in enumerate(DISTRIBUTIONS)])[:args.batch]
     try:
-        m, d, qpos_next = batch_states(config, x, args.at_step)
+        m, d, qpos_next = batch_states(runner, config, x, args.at_step)
     except ValueError as err:
         parser.error(str(err))
-    # the states are put right: one MJX step from them lands where plain MuJoCo's step did
-    stepped = jax.jit(jax.vmap(phases(m)["step"][0]))(d)
-    gap = np.abs(np.asarray(stepped.qpos, np.float64) - qpos_next)
-    print(f"# one MJX step against plain MuJoCo's: max |qpos difference| {gap.max():.2e}, "
-          f"median {np.median(gap.max(axis=1)):.2e} over the attempts", flush=True)
     device = device_name()
     print(f"# {device}; preset {args.preset}; batch {args.batch}; {args.actions} actions; state at step "
           f"{args.at_step}", flush=True)
     timed = time_phases(m, d, args.repeats)
+    # the states are put right: one MJX step from them lands where plain MuJoCo's step did
+    _, _, step, stepped = timed["step"]
+    gap = np.abs(np.asarray(stepped.qpos, np.float64) - qpos_next)
+    print(f"# one MJX step against plain MuJoCo's: max |qpos difference| {gap.max():.2e}, "
+          f"median {np.median(gap.max(axis=1)):.2e} over the attempts", flush=True)
     if args.trace:
-        step = jax.jit(jax.vmap(phases(m)["step"][0]))
-        s = jax.block_until_ready(step(d))
+        s = stepped
         with jax.profiler.trace(args.trace):
             for _ in range(args.trace_steps):
                 s = step(s)
@@ -162,7 +158,7 @@ def main(argv=None) -> int:
         print(f"# trace of {args.trace_steps} steps in {args.trace}")
     whole = timed["step"][1]
     rows = []
-    for name, (compile_s, seconds) in timed.items():
+    for name, (compile_s, seconds, _, _) in timed.items():
         rec = dict(preset=args.preset, batch=args.batch, actions=args.actions, at_step=args.at_step,
                    phase=name, compile_s=compile_s, ms=1e3 * seconds, share_of_step=seconds / whole,
                    device=device)

@@ -98,10 +98,10 @@ class RunConfig:
     flow_steps: int = _f(1, "flow Adam steps per epoch on the epoch's surrogate and buffer, K (thesis: 1)")
     weight_groups: int = _f(0, "importance weights normalised within K k-means groups of the buffer, each "
                                "group 1/K of the M-projection (0: METHOD's, over the whole buffer)")
-    reward_floor_quantile: float = _f(0.0, "floor the batch's rewards at this quantile before the σ-scaling and "
-                                           "the surrogate fit (0: off; the buffer keeps raw rewards)")
     weight_group_elite: int = _f(0, "with --weight_groups: group only the buffer's E best entries, the "
                                     "rest weight 0 (0: the whole buffer)")
+    reward_floor_quantile: float = _f(0.0, "floor the batch's rewards at this quantile before the σ-scaling and "
+                                           "the surrogate fit (0: off; the buffer keeps raw rewards)")
     fresh_inner_samples: bool = _f(False, "thesis variant: a fresh batch for every inner step")
     buffer_size: int = _f(256, "replay buffer size M")
     surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
@@ -173,6 +173,7 @@ MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
 _POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "flow_steps", "buffer_size",
              "actions_per_context", "epochs",
              "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
+_NON_NEGATIVE = ("pretrain_steps", "weight_groups", "weight_group_elite")
 
 
 def main_job(**overrides) -> RunConfig:
@@ -206,15 +207,10 @@ def validate(cfg: RunConfig) -> RunConfig:
         v = getattr(cfg, name)
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ConfigError(f"--{name} must be a positive integer, got {v!r}")
-    if isinstance(cfg.pretrain_steps, bool) or not isinstance(cfg.pretrain_steps, (int, np.integer)) \
-            or cfg.pretrain_steps < 0:
-        raise ConfigError(f"--pretrain_steps must be an integer >= 0, got {cfg.pretrain_steps!r}")
-    if isinstance(cfg.weight_groups, bool) or not isinstance(cfg.weight_groups, (int, np.integer)) \
-            or cfg.weight_groups < 0:
-        raise ConfigError(f"--weight_groups must be an integer >= 0, got {cfg.weight_groups!r}")
-    if isinstance(cfg.weight_group_elite, bool) or not isinstance(cfg.weight_group_elite, (int, np.integer)) \
-            or cfg.weight_group_elite < 0:
-        raise ConfigError(f"--weight_group_elite must be an integer >= 0, got {cfg.weight_group_elite!r}")
+    for name in _NON_NEGATIVE:
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ConfigError(f"--{name} must be an integer >= 0, got {v!r}")
     q = cfg.reward_floor_quantile
     if isinstance(q, bool) or not isinstance(q, (int, float, np.floating)) or not 0 <= q < 1:
         raise ConfigError(f"--reward_floor_quantile must be in [0, 1) (0: off), got {q!r}")

@@ -112,12 +112,14 @@ class Buffer(NamedTuple):
 
     init() -> BufferState                       (all slots empty)
     add(state, x (N, D), r (N,), rho, valid=None (N,) bool) -> BufferState
+    metric(x (..., D)) -> z                     the coordinates distances are measured in
     """
 
     init: Callable[[], BufferState]
     add: Callable[..., BufferState]
     capacity: int
     dim: int
+    metric: Callable[[ArrayLike], jnp.ndarray]
 
 
 def _pairwise_sq_dist(z: jnp.ndarray) -> jnp.ndarray:
@@ -232,6 +234,10 @@ def make_buffer(
         centre = np.zeros((dim,), np.float32)
         half = np.ones((dim,), np.float32)
 
+    def metric(x: ArrayLike) -> jnp.ndarray:
+        """x in the buffer's metric: the box mapped onto [-1, 1]^D, or raw coordinates."""
+        return (jnp.asarray(x, jnp.float32) - centre) / half
+
     def init() -> BufferState:
         return BufferState(
             x=jnp.zeros((capacity, dim), jnp.float32),
@@ -270,7 +276,7 @@ def make_buffer(
         # buffer's older entry first).
         order = jnp.lexsort((-cr, ~cv))
         cx, cr, cv = cx[order], cr[order], cv[order]
-        z = (cx - centre) / half
+        z = metric(cx)
         keep = greedy_suppression(z, cv, rho, capacity, method)
         take = jnp.argsort(~keep, stable=True)[:capacity]
         kv = keep[take]
@@ -280,4 +286,4 @@ def make_buffer(
             valid=kv,
         )
 
-    return Buffer(init=init, add=add, capacity=capacity, dim=dim)
+    return Buffer(init=init, add=add, capacity=capacity, dim=dim, metric=metric)

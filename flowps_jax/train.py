@@ -553,9 +553,6 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         joint_low = np.concatenate([low, np.asarray(target.feature_low, np.float32)])
         joint_high = np.concatenate([high, np.asarray(target.feature_high, np.float32)])
     box = dict(low=joint_low, high=joint_high) if config.buffer_metric == "box" else {}
-    # the buffer's metric, for the groups of ``config.weight_groups``: the box onto [-1, 1]^D, or raw
-    box_centre = ((joint_high + joint_low) / 2.0 if box else np.zeros(joint_dim)).astype(np.float32)
-    box_half = ((joint_high - joint_low) / 2.0 if box else np.ones(joint_dim)).astype(np.float32)
     buffer = make_buffer(config.buffer_size, joint_dim, prefilter=config.buffer_prefilter,
                          method=config.buffer_method, **box)
     surrogate = make_surrogate(joint_dim, hidden=config.surrogate_hidden, activation=config.surrogate_activation,
@@ -730,7 +727,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
                 elite = min(config.weight_group_elite, config.buffer_size)
                 _, best = jax.lax.top_k(jnp.where(buffer_valid, new_buffer.r, -jnp.inf), elite)
                 buffer_valid = buffer_valid & jnp.zeros_like(buffer_valid).at[best].set(True)
-            groups = kmeans_groups((new_buffer.x - box_centre) / box_half, buffer_valid,
+            groups = kmeans_groups(buffer.metric(new_buffer.x), buffer_valid,
                                    config.weight_groups)
             buffer_kw = dict(buffer_kw, buffer_groups=groups, num_groups=config.weight_groups)
         weight_temperature = temperature * (alpha if config.tempered_weights else 1.0)
