@@ -200,6 +200,15 @@ _VIPS = Experiment(
               # so that σ and f follow the bulk late in the run, not the flow's far tails
               Variant("alpha02_floor10", config=dict(reward_floor_quantile=0.1),
                       hyper=dict(alpha_start=0.2, alpha_end=0.2)),
+              # a sharper target late in the run: with the σ-scaling a policy of tip spread δ aims at
+              # spread √(α s)·0.01 with s the batch's σ, which stays at 20-100 late (planar_vips.md),
+              # so at α = 0.2 the target itself holds only ~40-75 % of its tips within 0.05
+              Variant("alpha01", hyper=dict(alpha_start=0.1, alpha_end=0.1)),
+              Variant("alpha005", hyper=dict(alpha_start=0.05, alpha_end=0.05)),
+              # ... with the flow's learning rate decaying 20x over the second half of the run, to hold
+              # what the run has reached (the one-goal runs swing between ~35 % and ~75 % late)
+              Variant("alpha01_lrdecay", config=dict(flow_lr_decay=(2500.0, 2500.0, 0.05)),
+                      hyper=dict(alpha_start=0.1, alpha_end=0.1)),
               # the M-projection aimed at the σ-scaled I-projection's own target q̃^(1/(α s))
               Variant("alpha02_sw", config=dict(tempered_weights=True, scaled_weights=True),
                       hyper=dict(alpha_start=0.2, alpha_end=0.2))),
