@@ -205,9 +205,10 @@ _VIPS = Experiment(
               # so at α = 0.2 the target itself holds only ~40-75 % of its tips within 0.05
               Variant("alpha01", hyper=dict(alpha_start=0.1, alpha_end=0.1)),
               Variant("alpha005", hyper=dict(alpha_start=0.05, alpha_end=0.05)),
-              # ... with the flow's learning rate decaying 20x over the second half of the run, to hold
-              # what the run has reached (the one-goal runs swing between ~35 % and ~75 % late)
-              Variant("alpha01_lrdecay", config=dict(flow_lr_decay=(2500.0, 2500.0, 0.05)),
+              # α = 0.1 to close in, then the σ-scaled temperature α·s annealed to 1 over epochs
+              # 2,500-3,750 (TrainConfig.anneal_to_posterior): from then on the run aims at the
+              # posterior itself, so its MMD² to the reference is measured
+              Variant("alpha01_post", config=dict(anneal_to_posterior=(2500.0, 1250.0)),
                       hyper=dict(alpha_start=0.1, alpha_end=0.1)),
               # the M-projection aimed at the σ-scaled I-projection's own target q̃^(1/(α s))
               Variant("alpha02_sw", config=dict(tempered_weights=True, scaled_weights=True),
@@ -417,6 +418,9 @@ def build_program(exp: Experiment, variant: Variant, *, batch: int, seeds: Seque
     if settings.get("reward_temperature") is not None:
         t0, start, length = settings["reward_temperature"]
         settings["reward_temperature"] = (t0, float(round(start * time_scale)), max(1.0, float(round(length * time_scale))))
+    if settings.get("anneal_to_posterior") is not None:
+        start, length = settings["anneal_to_posterior"]
+        settings["anneal_to_posterior"] = (float(round(start * time_scale)), max(1.0, float(round(length * time_scale))))
     if variant.split_batch:
         settings.update(batch_size=max(1, batch // settings["inner_iters"]), loss_batch_size=batch)
     config = TrainConfig(**settings)

@@ -114,6 +114,9 @@ class RunConfig:
                             "flow_lr*factor between epochs start and start+length (default: constant)", "floats")
     reward_temperature: Any = _f(None, "T0,start,length: the reward temperature of the loss falls geometrically "
                                  "from T0 to 1 between epochs start and start+length (default: 1)", "floats")
+    anneal_to_posterior: Any = _f(None, "start,length: with the sigma-scaling kept, the loss's temperature "
+                                  "alpha*s falls geometrically to 1 between epochs start and start+length, so that "
+                                  "from then on the run aims at q~ itself at any alpha (default: off)", "floats")
     pretrain_steps: int = _f(500, "maximum-likelihood steps fitting the flow to the uniform on the box (0: none)")
     actions_per_context: int = _f(1, "contextual targets: actions drawn per context each epoch (batch/actions contexts)")
     m_projection_from_start: bool = _f(False, "the M-projection weight beta from the first epoch (default: 0 until "
@@ -196,8 +199,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     """
     from envs import TARGET_NAMES
     from flowps_jax.flows import FLOW_KINDS
-    from flowps_jax.train import (check_beta_ramp, check_context_curriculum, check_flow_lr_decay, check_hyper,
-                                  check_reward_temperature)
+    from flowps_jax.train import (check_anneal_to_posterior, check_beta_ramp, check_context_curriculum,
+                                  check_flow_lr_decay, check_hyper, check_reward_temperature)
 
     if cfg.target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {cfg.target!r}; choose one of {', '.join(TARGET_NAMES)}")
@@ -250,6 +253,14 @@ def validate(cfg: RunConfig) -> RunConfig:
     except ValueError:
         raise ConfigError("--context_curriculum must be w0,epochs with w0 in [0, 1] and epochs > 0, "
                           f"got {cfg.context_curriculum!r}") from None
+    try:
+        anneal = check_anneal_to_posterior(cfg.anneal_to_posterior)
+    except ValueError:
+        raise ConfigError("--anneal_to_posterior must be start,length with start >= 0 and length > 0, "
+                          f"got {cfg.anneal_to_posterior!r}") from None
+    if anneal is not None and (cfg.unscale or cfg.scaled_weights or temperature is not None):
+        raise ConfigError("--anneal_to_posterior needs --nounscale, --noscaled_weights and no --reward_temperature "
+                          "(it sets the sigma-scaled loss's temperature itself)")
     if cfg.scaled_weights and cfg.unscale:
         raise ConfigError("--scaled_weights needs --nounscale (the sigma-scaled loss; the README main job sets "
                           "--unscale)")
@@ -266,7 +277,7 @@ def validate(cfg: RunConfig) -> RunConfig:
         box = dict(box_low=low, box_high=high)
     return dataclasses.replace(cfg, target_kwargs=_kwargs(cfg.target_kwargs), surrogate_hidden=tuple(
         int(h) for h in hidden), flow_lr_decay=decay, reward_temperature=temperature,
-        context_curriculum=curriculum, beta_ramp=ramp, **box)
+        context_curriculum=curriculum, beta_ramp=ramp, anneal_to_posterior=anneal, **box)
 
 
 def saved_identity(saved: Mapping[str, Any]) -> dict:
@@ -290,7 +301,8 @@ def from_dict(d: Mapping[str, Any]) -> RunConfig:
     d = dict(d)
     if "surrogate_hidden" in d:
         d["surrogate_hidden"] = tuple(d["surrogate_hidden"])
-    for k in ("box_low", "box_high", "flow_lr_decay", "reward_temperature", "context_curriculum", "beta_ramp"):
+    for k in ("box_low", "box_high", "flow_lr_decay", "reward_temperature", "context_curriculum", "beta_ramp",
+              "anneal_to_posterior"):
         if d.get(k) is not None:
             d[k] = tuple(d[k])
     return validate(RunConfig(**d))
@@ -400,7 +412,8 @@ def train_config(cfg: RunConfig, **overrides):
               reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
               context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps,
               weight_groups=cfg.weight_groups, weight_group_elite=cfg.weight_group_elite,
-              reward_floor_quantile=float(cfg.reward_floor_quantile) or None)
+              reward_floor_quantile=float(cfg.reward_floor_quantile) or None,
+              anneal_to_posterior=cfg.anneal_to_posterior)
     kw.update(overrides)
     return TrainConfig(**kw)
 

@@ -74,6 +74,7 @@ __all__ = [
     "HYPER_RULES",
     "check_hyper",
     "check_flow_lr_decay",
+    "check_anneal_to_posterior",
     "check_beta_ramp",
     "check_reward_temperature",
     "check_context_curriculum",
@@ -243,6 +244,19 @@ def check_reward_temperature(value: Any) -> Optional[tuple]:
     return temp
 
 
+def check_anneal_to_posterior(value: Any) -> Optional[tuple]:
+    """``TrainConfig.anneal_to_posterior`` as a tuple of floats (None stays None).
+
+    Raises ValueError unless it is (start >= 0, length > 0).
+    """
+    if value is None:
+        return None
+    anneal = _finite_numbers(value, 2)
+    if anneal is None or not (anneal[0] >= 0 and anneal[1] > 0):
+        raise ValueError(f"TrainConfig.anneal_to_posterior must be (start >= 0, length > 0) or None, got {value!r}")
+    return anneal
+
+
 def check_beta_ramp(value: Any) -> Optional[tuple]:
     """``TrainConfig.beta_ramp`` as a tuple of floats (None stays None).
 
@@ -327,6 +341,14 @@ class TrainConfig:
       the I-projection then aims at q̃^(1/(α T)) (with ``unscale``; without it the
       σ-scaling multiplies T by s).  Unlike a larger α it also heats the M-projection's
       weights, so both terms aim at the same heated target while T > 1.
+    anneal_to_posterior: None or (start, length): with the σ-scaling kept, the loss uses
+      c(t)·f with c(t) = (α(t) s)^w(t), w(t) = clip((t − start) / length, 0, 1), so that the
+      I-projection's target q̃^(1/T), T = (α s)^(1 − w), moves geometrically from the
+      σ-scaled q̃^(1/(α s)) to q̃ itself: a small α holds the policy narrow enough for the
+      surrogate while it closes in, and from start + length both projections aim at q̃ at
+      any α (the yardsticks are then taken at α = 1) (project option, METHOD.md §7;
+      refused with ``unscale``, ``exact_reward_gradient``, ``scaled_weights`` and
+      ``reward_temperature``).
     context_curriculum: contextual targets only, None (contexts c ~ ρ throughout) or
       (w0, epochs): every context drawn in training (step 1's policy samples and the
       loss batch's fresh contexts) is c = c' − (1 − w(t))(c' − a), c' ~ ρ, with the
@@ -384,6 +406,7 @@ class TrainConfig:
     weight_groups: int = 0
     weight_group_elite: int = 0
     reward_floor_quantile: Optional[float] = None
+    anneal_to_posterior: Optional[tuple] = None
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -435,6 +458,12 @@ class TrainConfig:
         object.__setattr__(self, "reward_temperature", check_reward_temperature(self.reward_temperature))
         object.__setattr__(self, "context_curriculum", check_context_curriculum(self.context_curriculum))
         object.__setattr__(self, "beta_ramp", check_beta_ramp(self.beta_ramp))
+        object.__setattr__(self, "anneal_to_posterior", check_anneal_to_posterior(self.anneal_to_posterior))
+        if self.anneal_to_posterior is not None and (self.unscale or self.exact_reward_gradient or self.scaled_weights
+                                                     or self.reward_temperature is not None):
+            raise ValueError("TrainConfig.anneal_to_posterior needs unscale=False, exact_reward_gradient=False, "
+                             "scaled_weights=False and reward_temperature=None: it sets the σ-scaled loss's "
+                             "temperature itself")
 
 
 @flax.struct.dataclass
@@ -717,6 +746,10 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         sur_params = jax.lax.stop_gradient(fit["sur_params"])
         temperature = reward_temperature(state.epoch)
         loss_scale = (fit["scale"] if config.unscale else jnp.float32(1.0)) / temperature
+        if config.anneal_to_posterior is not None:  # T = (α s)^(1 − w(t)): σ-scaled -> q̃
+            start, length = config.anneal_to_posterior
+            w = jnp.clip((jnp.asarray(state.epoch, jnp.float32) - start) / length, 0.0, 1.0)
+            loss_scale = (alpha * fit["scale"]) ** w
         lr = hyper.flow_lr * flow_lr_factor(state.epoch)
         # each buffer pair keeps its own context; the loss batch draws fresh ones every step
         buffer_x = new_buffer.x[:, :dim] if contextual else new_buffer.x
@@ -817,20 +850,24 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
 
         return jax.lax.scan(body, state, None, length=num_epochs)
 
+    def eval_alpha(state: TrainState):
+        """The α of the target the run ends at: α_end, or 1 with ``config.anneal_to_posterior``."""
+        return jnp.float32(1.0) if config.anneal_to_posterior is not None else state.hyper.alpha_end
+
     def evaluate_at(state: TrainState, key: jax.Array, num_samples: int, c=None) -> dict:
         """The sample-based yardsticks of ``evaluate`` (at one context c (C,) if given)."""
         k_x, k_eval = jax.random.split(key)
         params = state.flow_params
         if c is None:
             x, log_p = flow.sample_and_log_prob(params, k_x, num_samples)
-            out = dict(target.evaluate(k_eval, x, lambda y: flow.log_prob(params, y), state.hyper.alpha_end))
+            out = dict(target.evaluate(k_eval, x, lambda y: flow.log_prob(params, y), eval_alpha(state)))
             x_safe, r, ok, n_bad = evaluate_batch(x)
             z = x_safe
         else:
             e = target.features(c[None])[0]
             x, log_p = flow.sample_and_log_prob(params, k_x, num_samples, context=e)
             out = dict(target.evaluate(k_eval, x, c, lambda y: flow.log_prob(params, y, context=e),
-                                       state.hyper.alpha_end))
+                                       eval_alpha(state)))
             x_safe, r, ok, n_bad = evaluate_batch(x, jnp.broadcast_to(c, (num_samples,) + c.shape))
             z = joint(x_safe, jnp.broadcast_to(e, (num_samples,) + e.shape))
         w = ok.astype(jnp.float32)

@@ -255,6 +255,51 @@ def test_reward_temperature_schedule_and_equivalence_with_alpha(gmm_run):
         jax.tree.leaves(s_hot.flow_params), jax.tree.leaves(s_plain.flow_params))) > 1e-3
 
 
+def test_anneal_to_posterior_ends_at_the_unscaled_loss_of_alpha_one(gmm_run):
+    """anneal_to_posterior = (start, length): the loss uses (α s)^w f, w = clip((t − start)/length, 0, 1).
+
+    Before start (w = 0) the run is the σ-scaled run, bit for bit. From start + length on (w = 1)
+    the loss with β = 0 is α (log p − s f), Adam does not see the factor α, so the run at α = 0.5
+    follows the ``unscale`` run at α = 1 (to Adam's ε): both aim at q̃ itself. The yardsticks are
+    then taken at α = 1, whatever α_end is.
+    """
+    for bad in ((-1.0, 10.0), (0.0, 0.0), (5.0,), 3.0, (0.0, float("nan"))):
+        with pytest.raises(ValueError, match="anneal_to_posterior"):
+            TrainConfig(anneal_to_posterior=bad)
+    for clash in (dict(unscale=True), dict(exact_reward_gradient=True), dict(reward_temperature=(4.0, 0.0, 1.0)),
+                  dict(tempered_weights=True, scaled_weights=True)):
+        with pytest.raises(ValueError, match="anneal_to_posterior needs"):
+            TrainConfig(anneal_to_posterior=(0.0, 1.0), **clash)
+    target, _, run, init = gmm_run
+    base = dict(_HYPER, beta=0.0, decay_epochs=0.0, alpha_start=0.5, alpha_end=0.5)
+    state = init(jax.random.key(11), default_hyper(**base))
+    late = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, anneal_to_posterior=(1e6, 10.0)))
+    s_late, _ = jax.jit(late.run_chunk, static_argnums=1)(state, 3)
+    s_ref, _ = run(state, 3)
+    for a, b in zip(jax.tree.leaves(s_late.flow_params), jax.tree.leaves(s_ref.flow_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    done = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, anneal_to_posterior=(0.0, 2.0)))
+    unscaled = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, unscale=True))
+    at = state.replace(epoch=jnp.asarray(2, state.epoch.dtype))  # w = 1 from here on, Adam's state fresh
+    s_done, m_done = jax.jit(done.run_chunk, static_argnums=1)(at, 3)
+    s_unscaled, _ = jax.jit(unscaled.run_chunk, static_argnums=1)(
+        at.replace(hyper=default_hyper(**dict(base, alpha_start=1.0, alpha_end=1.0))), 3)
+    s_scaled, _ = run(at, 3)
+    assert float(jnp.min(m_done["sigma"])) > 10.0  # the σ-scaling is active: the factor matters
+    gap = lambda x, y: max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(
+        jax.tree.leaves(x.flow_params), jax.tree.leaves(y.flow_params)))
+    # measured: 2.4e-4 against 3.1e-2 (Adam's ε and round-off, carried through three fits)
+    assert gap(s_done, s_unscaled) < 2e-3 and gap(s_done, s_scaled) > 1e-2
+    got = jax.jit(done.evaluate, static_argnums=2)(s_done, jax.random.key(3), 256)
+    assert float(got["alpha"]) == pytest.approx(0.5)  # α(t) is reported as it is ...
+    plain_eval = jax.jit(gmm_run[1].evaluate, static_argnums=2)
+    ref = plain_eval(s_done.replace(hyper=default_hyper(**dict(base, alpha_end=1.0))), jax.random.key(3), 256)
+    at_half = plain_eval(s_done, jax.random.key(3), 256)
+    for name in ("forward_kl", "mmd2"):  # ... and the target's yardsticks are those at α = 1
+        np.testing.assert_allclose(float(got[name]), float(ref[name]))
+        assert abs(float(got[name]) - float(at_half[name])) > 1e-3
+
+
 def test_m_projection_from_start_sets_beta_during_the_alpha_ramp(gmm_run):
     """With m_projection_from_start, β(t) = β from epoch 0 (the default is 0 until the α ramp
     ends): the M-projection moves the run during the ramp, and with no ramp (E_dec = 0) both
