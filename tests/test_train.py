@@ -273,15 +273,16 @@ def test_anneal_to_posterior_ends_at_the_unscaled_loss_of_alpha_one(gmm_run):
     target, _, run, init = gmm_run
     base = dict(_HYPER, beta=0.0, decay_epochs=0.0, alpha_start=0.5, alpha_end=0.5)
     state = init(jax.random.key(11), default_hyper(**base))
-    late = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, anneal_to_posterior=(1e6, 10.0)))
-    s_late, _ = jax.jit(late.run_chunk, static_argnums=1)(state, 3)
+    # w = 0 at epochs 0-2 and 1 from epoch 3 on
+    done = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, anneal_to_posterior=(2.0, 1.0)))
+    run_done = jax.jit(done.run_chunk, static_argnums=1)
+    s_before, _ = run_done(state, 3)
     s_ref, _ = run(state, 3)
-    for a, b in zip(jax.tree.leaves(s_late.flow_params), jax.tree.leaves(s_ref.flow_params)):
+    for a, b in zip(jax.tree.leaves(s_before.flow_params), jax.tree.leaves(s_ref.flow_params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    done = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, anneal_to_posterior=(0.0, 2.0)))
     unscaled = make_trainer(_small_flow(target), target, dataclasses.replace(_CFG, unscale=True))
-    at = state.replace(epoch=jnp.asarray(2, state.epoch.dtype))  # w = 1 from here on, Adam's state fresh
-    s_done, m_done = jax.jit(done.run_chunk, static_argnums=1)(at, 3)
+    at = state.replace(epoch=jnp.asarray(3, state.epoch.dtype))  # w = 1 from here on, Adam's state fresh
+    s_done, m_done = run_done(at, 3)
     s_unscaled, _ = jax.jit(unscaled.run_chunk, static_argnums=1)(
         at.replace(hyper=default_hyper(**dict(base, alpha_start=1.0, alpha_end=1.0))), 3)
     s_scaled, _ = run(at, 3)
