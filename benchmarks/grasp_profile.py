@@ -29,7 +29,6 @@ import dataclasses
 import json
 import os
 import sys
-import time
 
 import numpy as np
 
@@ -82,19 +81,13 @@ def time_phases(m, d, repeats: int) -> dict:
     """name -> (compile s, median s per call, the jitted vmapped phase, its output on the batch)."""
     import jax
 
+    from benchmarks.grasp_sim import time_mjx
+
     out = {}
     for name, (fn, start) in phases(m).items():
         batched = jax.jit(jax.vmap(fn))
-        inputs = d if start is None else out[start][3]
-        t0 = time.perf_counter()
-        result = jax.block_until_ready(batched(inputs))
-        compile_s = time.perf_counter() - t0
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(batched(inputs))
-            times.append(time.perf_counter() - t0)
-        out[name] = (compile_s, float(np.median(times)), batched, result)
+        compile_s, median_s, result = time_mjx(batched, d if start is None else out[start][3], repeats)
+        out[name] = (compile_s, median_s, batched, result)
     return out
 
 

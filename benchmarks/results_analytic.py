@@ -401,6 +401,11 @@ def _finite_mean(values: np.ndarray) -> float:
     return float(finite.mean()) if finite.size else float("nan")
 
 
+# TrainConfig's schedule options: the positions of their (start, length) epoch counts, which scale
+# with --time_scale as the run's epochs do (the other entries, a factor or T0, do not)
+_SCHEDULE_EPOCHS = {"flow_lr_decay": (0, 1), "reward_temperature": (1, 2), "anneal_to_posterior": (0, 1)}
+
+
 def build_program(exp: Experiment, variant: Variant, *, batch: int, seeds: Sequence[int], time_scale: float,
                   pretrain_steps: Optional[int] = None):
     """The pieces of one program: target, flow, TrainConfig, base Hyper and the grid (seeds x swept)."""
@@ -412,15 +417,12 @@ def build_program(exp: Experiment, variant: Variant, *, batch: int, seeds: Seque
     if pretrain_steps is not None:
         overrides["pretrain_steps"] = pretrain_steps
     settings = {**exp.config, **overrides, **variant.config}
-    if settings.get("flow_lr_decay") is not None:
-        start, length, factor = settings["flow_lr_decay"]
-        settings["flow_lr_decay"] = (float(round(start * time_scale)), max(1.0, float(round(length * time_scale))), factor)
-    if settings.get("reward_temperature") is not None:
-        t0, start, length = settings["reward_temperature"]
-        settings["reward_temperature"] = (t0, float(round(start * time_scale)), max(1.0, float(round(length * time_scale))))
-    if settings.get("anneal_to_posterior") is not None:
-        start, length = settings["anneal_to_posterior"]
-        settings["anneal_to_posterior"] = (float(round(start * time_scale)), max(1.0, float(round(length * time_scale))))
+    for name, (i_start, i_length) in _SCHEDULE_EPOCHS.items():
+        if settings.get(name) is not None:
+            v = list(settings[name])
+            v[i_start] = float(round(v[i_start] * time_scale))
+            v[i_length] = max(1.0, float(round(v[i_length] * time_scale)))
+            settings[name] = tuple(v)
     if variant.split_batch:
         settings.update(batch_size=max(1, batch // settings["inner_iters"]), loss_batch_size=batch)
     config = TrainConfig(**settings)
