@@ -210,6 +210,12 @@ _VIPS = Experiment(
               # posterior itself, so its MMD² to the reference is measured
               Variant("alpha01_post", config=dict(anneal_to_posterior=(2500.0, 1250.0)),
                       hyper=dict(alpha_start=0.1, alpha_end=0.1)),
+              # the surrogate's inputs normalised by the epoch's batch (mean ± 2 std onto ±1) instead
+              # of the box: late in a run the policy spans ~1 % of the box, where a box-normalised
+              # MLP fits none of the reward (planar_vips.md)
+              Variant("alpha01_bn", config=dict(surrogate_inputs="batch"), hyper=dict(alpha_start=0.1, alpha_end=0.1)),
+              Variant("alpha01_post_bn", config=dict(anneal_to_posterior=(2500.0, 1250.0), surrogate_inputs="batch"),
+                      hyper=dict(alpha_start=0.1, alpha_end=0.1)),
               # the M-projection aimed at the σ-scaled I-projection's own target q̃^(1/(α s))
               Variant("alpha02_sw", config=dict(tempered_weights=True, scaled_weights=True),
                       hyper=dict(alpha_start=0.2, alpha_end=0.2))),

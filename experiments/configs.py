@@ -105,6 +105,8 @@ class RunConfig:
     fresh_inner_samples: bool = _f(False, "thesis variant: a fresh batch for every inner step")
     buffer_size: int = _f(256, "replay buffer size M")
     surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
+    surrogate_inputs: str = _f("box", "the surrogate's input normalisation: box (the box onto [-1, 1]) or batch "
+                               "(each epoch's batch, its mean +- 2 std onto +-1)")
     unscale: bool = _f(False, "use sigma * f in the loss (non-sparse targets, thesis 6.1)")
     tempered_weights: bool = _f(False, "importance weights q~^(1/alpha)/p instead of METHOD's q~/p (the "
                                 "M-projection then aims at the I-projection's tempered target)")
@@ -219,6 +221,8 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError(f"--reward_floor_quantile must be in [0, 1) (0: off), got {q!r}")
     if cfg.weight_group_elite and not cfg.weight_groups:
         raise ConfigError("--weight_group_elite needs --weight_groups >= 1")
+    if cfg.surrogate_inputs not in ("box", "batch"):
+        raise ConfigError(f"--surrogate_inputs must be box or batch, got {cfg.surrogate_inputs!r}")
     hidden = tuple(cfg.surrogate_hidden)
     if not hidden or not all(isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 1
                              for h in hidden):
@@ -412,7 +416,7 @@ def train_config(cfg: RunConfig, **overrides):
               reward_temperature=cfg.reward_temperature, m_projection_from_start=cfg.m_projection_from_start,
               context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps,
               weight_groups=cfg.weight_groups, weight_group_elite=cfg.weight_group_elite,
-              reward_floor_quantile=float(cfg.reward_floor_quantile) or None,
+              reward_floor_quantile=float(cfg.reward_floor_quantile) or None, surrogate_inputs=cfg.surrogate_inputs,
               anneal_to_posterior=cfg.anneal_to_posterior)
     kw.update(overrides)
     return TrainConfig(**kw)

@@ -14,7 +14,15 @@ which smooths steep rewards; the factor s = max(σ, 1) is kept so that, for targ
 that are not sparse, the loss can use s · f(x) ≈ r(x) instead ("denormalize the
 approximated value", §6.1; ``TrainConfig.unscale``).
 
-Inputs are normalised by the box: z = 2 (x − low) / (high − low) − 1 ∈ [-1, 1]^D.
+Inputs are normalised by the box: z = 2 (x − low) / (high − low) − 1 ∈ [-1, 1]^D, or
+(a project option, ``TrainConfig.surrogate_inputs="batch"``) by the batch itself,
+z = (x − m) / h with m the batch's mean and h = max(2·std, 1e-3·(high − low)/2) per
+dimension (``batch_normalizer``): the batch's ±2 standard deviations onto ±1. A box
+normalisation sees a policy that has narrowed to 1 % of the box as inputs that vary by
+~0.01, and an MLP at its initial scale is nearly linear there: on ``planar_vips`` with the
+policy's spread 0.03 rad per joint the box-normalised fit explains none of the reward
+(MSE / var r̂ ≈ 1.0, ∇f uncorrelated with ∇r) where the batch-normalised one fits it
+(MSE / var r̂ 0.01-0.04, cos(∇f, ∇r) ≈ 1; ``benchmarks/planar_vips.md``).
 The Adam learning rate is an argument (traced), so grids can sweep it.
 """
 
@@ -29,7 +37,7 @@ import numpy as np
 import optax
 from jax.typing import ArrayLike
 
-__all__ = ["MLP", "Surrogate", "make_surrogate", "scale_rewards", "floor_rewards", "ACTIVATIONS"]
+__all__ = ["MLP", "Surrogate", "make_surrogate", "scale_rewards", "floor_rewards", "batch_normalizer", "ACTIVATIONS"]
 
 ACTIVATIONS: dict[str, Callable[[jnp.ndarray], jnp.ndarray]] = {
     "silu": nn.silu,
@@ -81,17 +89,44 @@ def floor_rewards(r: ArrayLike, quantile: float) -> jnp.ndarray:
     return jnp.maximum(r, jnp.quantile(r, quantile))
 
 
+def batch_normalizer(x: ArrayLike, weights: Optional[ArrayLike] = None, min_half: Optional[ArrayLike] = None
+                     ) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The input normalisation of a batch, (m, h): z = (x − m) / h maps its ±2 std onto ±1.
+
+    Args:
+      x: (N, D) samples.
+      weights: optional (N,) >= 0 (e.g. a 0/1 mask of the valid samples); their weighted
+        mean and standard deviation.
+      min_half: optional (D,) floor of h (a dimension the batch does not vary in would
+        otherwise divide by 0); the trainer passes 1e-3 of the box's half-widths.
+    Returns:
+      (m (D,), h (D,)), float32, outside the gradient (``stop_gradient``).
+    """
+    x = jax.lax.stop_gradient(jnp.asarray(x, jnp.float32))
+    w = jnp.ones(x.shape[:1], jnp.float32) if weights is None else jnp.asarray(weights, jnp.float32)
+    w = w / jnp.maximum(jnp.sum(w), 1e-12)
+    mean = jnp.sum(w[:, None] * x, axis=0)
+    std = jnp.sqrt(jnp.sum(w[:, None] * (x - mean) ** 2, axis=0))
+    half = 2.0 * std
+    if min_half is not None:
+        half = jnp.maximum(half, jnp.asarray(min_half, jnp.float32))
+    return mean, jax.lax.stop_gradient(half)
+
+
 class Surrogate(NamedTuple):
     """Pure functions of the surrogate.
 
     init(key) -> params
-    apply(params, x (N, D)) -> (N,)                     f(x), box-normalised inputs
+    apply(params, x (N, D), norm=None) -> (N,)          f(x), box-normalised inputs
     opt_init(params) -> opt_state                       Adam moments
-    step(params, opt_state, x, r_hat, lr, weights=None)
+    step(params, opt_state, x, r_hat, lr, weights=None, norm=None)
         -> (params, opt_state, mse_before_step)         one Adam step
-    fit(params, opt_state, x, r_hat, num_steps, lr, active_steps=None, weights=None)
+    fit(params, opt_state, x, r_hat, num_steps, lr, active_steps=None, weights=None, norm=None)
         -> (params, opt_state, mse (num_steps,))        lax.scan of ``step``
-    mse(params, x, r_hat, weights=None) -> scalar
+    mse(params, x, r_hat, weights=None, norm=None) -> scalar
+
+    ``norm`` = (m, h), both (D,): inputs normalised as z = (x − m) / h instead of by the box
+    (``batch_normalizer``).
     """
 
     init: Callable[[jax.Array], Any]
@@ -148,30 +183,32 @@ def make_surrogate(
     def init(key: jax.Array):
         return net.init(key, jnp.zeros((1, dim), jnp.float32))
 
-    def apply(params, x: jnp.ndarray) -> jnp.ndarray:
-        return net.apply(params, (jnp.asarray(x, jnp.float32) - centre) / half)
+    def apply(params, x: jnp.ndarray, norm=None) -> jnp.ndarray:
+        m, h = (centre, half) if norm is None else norm
+        return net.apply(params, (jnp.asarray(x, jnp.float32) - m) / h)
 
-    def mse(params, x, r_hat, weights=None) -> jnp.ndarray:
+    def mse(params, x, r_hat, weights=None, norm=None) -> jnp.ndarray:
         """(Weighted) mean squared error; ``weights`` (N,) >= 0, e.g. a 0/1 mask."""
-        err = (apply(params, x) - r_hat) ** 2
+        err = (apply(params, x, norm) - r_hat) ** 2
         if weights is None:
             return jnp.mean(err)
         w = jnp.asarray(weights, jnp.float32)
         return jnp.sum(jnp.where(w > 0, w * err, 0.0)) / jnp.maximum(jnp.sum(w), 1e-12)
 
-    def step(params, opt_state, x, r_hat, lr, weights=None):
-        loss, grads = jax.value_and_grad(mse)(params, x, r_hat, weights)
+    def step(params, opt_state, x, r_hat, lr, weights=None, norm=None):
+        loss, grads = jax.value_and_grad(mse)(params, x, r_hat, weights, norm)
         updates, opt_state = adam.update(grads, opt_state, params)
         lr = jnp.asarray(lr, jnp.float32)
         params = jax.tree.map(lambda p, u: p - lr * u, params, updates)
         return params, opt_state, loss
 
-    def fit(params, opt_state, x, r_hat, num_steps: int, lr, active_steps=None, weights=None):
+    def fit(params, opt_state, x, r_hat, num_steps: int, lr, active_steps=None, weights=None, norm=None):
         """``num_steps`` (static) Adam steps on the MSE over the fixed batch (x, r̂).
 
         ``active_steps`` (optional, traced): steps k >= active_steps leave
         (params, opt_state) unchanged, so a grid can vary the number of steps.
         ``weights`` (optional, (N,)): per-sample MSE weights (0 drops a sample).
+        ``norm`` (optional): the input normalisation (m, h) instead of the box's.
         Returns the MSE before each step, (num_steps,).
         """
         x = jax.lax.stop_gradient(jnp.asarray(x, jnp.float32))
@@ -179,7 +216,7 @@ def make_surrogate(
 
         def body(carry, k):
             p, s = carry
-            p_new, s_new, loss = step(p, s, x, r_hat, lr, weights)
+            p_new, s_new, loss = step(p, s, x, r_hat, lr, weights, norm)
             if active_steps is not None:
                 on = k < active_steps
                 p_new, s_new = jax.tree.map(lambda a, b: jnp.where(on, a, b), (p_new, s_new), (p, s))

@@ -10,7 +10,8 @@ One epoch (METHOD.md §3), with N = ``TrainConfig.batch_size`` and I inner steps
    q-quantile with ``reward_floor_quantile``;
 3. fit the surrogate f to (x, r̂) with I Adam steps, warm-started from the last epoch
    (``fresh_inner_samples=True``: the thesis's variant, a fresh batch of N samples —
-   and N reward evaluations — for each of the I steps);
+   and N reward evaluations — for each of the I steps); its inputs normalised by the box,
+   or by the batch's own mean and spread with ``surrogate_inputs="batch"``;
 4. merge the epoch's evaluated samples into the buffer with the duplicate filter of
    radius ρ(p_c) (§4.4);
 5. L(θ) = mean_n[α(t) log p(x_n) − s·f(x_n)] + β(t) Σ_j w_j (−log p(b_j)) on a fresh
@@ -66,7 +67,7 @@ from flowps_jax.losses import policy_loss
 from flowps_jax.pretrain import pretrain_uniform
 from flowps_jax.schedules import (alpha_schedule, beta_ramp_factor, beta_schedule, curriculum_schedule,
                                    temperature_schedule)
-from flowps_jax.surrogate import ACTIVATIONS, floor_rewards, make_surrogate, scale_rewards
+from flowps_jax.surrogate import ACTIVATIONS, batch_normalizer, floor_rewards, make_surrogate, scale_rewards
 
 __all__ = [
     "Hyper",
@@ -369,6 +370,13 @@ class TrainConfig:
       groups only the E valid entries of highest reward and gives the rest weight 0, so that
       every group's best is among the buffer's best (project option: on ``planar_vips`` the
       groups of the whole buffer keep every goal's family but pull mostly towards poor entries).
+    surrogate_inputs: "box" (default) normalises the surrogate's inputs by the box, z ∈ [-1, 1]^D;
+      "batch" by the epoch's batch itself, z = (x − m) / h with its mean m and h = 2·std per
+      dimension (floored at 1e-3 of the box's half-width; ``surrogate.batch_normalizer``), the
+      same (m, h) for the fit and the loss of that epoch (with ``fresh_inner_samples``: the first
+      inner batch's); ``evaluate`` normalises by its own samples. A policy that has narrowed to a
+      small part of the box is then fitted at the scale it spans (project option, METHOD.md §7;
+      refused with ``exact_reward_gradient``, which fits no surrogate).
     reward_floor_quantile: None (default) or q in (0, 1): step 2 floors the batch's rewards at
       their q-quantile before the σ-scaling (``surrogate.floor_rewards``), so σ and the fit of f
       follow the bulk of the batch, not its far tails; the buffer keeps the raw rewards, and the
@@ -385,6 +393,7 @@ class TrainConfig:
     buffer_metric: str = "box"
     surrogate_hidden: tuple = (64, 64)
     surrogate_activation: str = "silu"
+    surrogate_inputs: str = "box"
     unscale: bool = False
     pretrain_steps: int = 0
     pretrain_batch_size: int = 1000
@@ -443,6 +452,11 @@ class TrainConfig:
         object.__setattr__(self, "surrogate_hidden", tuple(int(h) for h in hidden))
         if self.surrogate_activation not in ACTIVATIONS:
             raise ValueError(f"TrainConfig.surrogate_activation must be one of {sorted(ACTIVATIONS)}, got {self.surrogate_activation!r}")
+        if self.surrogate_inputs not in ("box", "batch"):
+            raise ValueError(f"TrainConfig.surrogate_inputs must be 'box' or 'batch', got {self.surrogate_inputs!r}")
+        if self.surrogate_inputs == "batch" and self.exact_reward_gradient:
+            raise ValueError("TrainConfig.surrogate_inputs='batch' needs exact_reward_gradient=False: "
+                             "the exact-gradient baseline fits no surrogate")
         if self.pretrain_objective not in ("forward_kl", "reverse_kl"):
             raise ValueError(f"TrainConfig.pretrain_objective must be 'forward_kl' or 'reverse_kl', got {self.pretrain_objective!r}")
         if not (np.isfinite(self.pretrain_lr) and self.pretrain_lr > 0):
@@ -586,6 +600,12 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
                          method=config.buffer_method, **box)
     surrogate = make_surrogate(joint_dim, hidden=config.surrogate_hidden, activation=config.surrogate_activation,
                                low=joint_low, high=joint_high)
+    min_half = 1e-3 * (joint_high - joint_low) / 2.0
+
+    def input_norm(x, w):
+        """The surrogate's input normalisation for batch x (valid mask w): None is the box's."""
+        return batch_normalizer(x, w, min_half) if config.surrogate_inputs == "batch" else None
+
     flow_opt = optax.scale_by_adam()
     if config.flow_grad_clip is not None:
         flow_opt = optax.chain(optax.clip_by_global_norm(config.flow_grad_clip), flow_opt)
@@ -691,21 +711,22 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             x = joint(x, e)
             r_hat, sigma, scale = fit_scale(r)
             w = ok.astype(jnp.float32)
-            mse_before = surrogate.mse(state.sur_params, x, r_hat, w)
+            norm = input_norm(x, w)
+            mse_before = surrogate.mse(state.sur_params, x, r_hat, w, norm)
             if config.exact_reward_gradient:
                 sur_params, sur_opt = state.sur_params, state.sur_opt_state
             else:
                 sur_params, sur_opt, _ = surrogate.fit(
                     state.sur_params, state.sur_opt_state, x, r_hat, num_inner,
-                    hyper.surrogate_lr, active_steps=active, weights=w)
-            mse_after = surrogate.mse(sur_params, x, r_hat, w)
+                    hyper.surrogate_lr, active_steps=active, weights=w, norm=norm)
+            mse_after = surrogate.mse(sur_params, x, r_hat, w, norm)
             return dict(x=x, r=r, ok=ok, n_bad=n_bad, sigma=sigma, scale=scale,
                         mse_before=mse_before, mse_after=mse_after, sur_params=sur_params,
-                        sur_opt=sur_opt, evals=jnp.array(n, jnp.int32))
+                        sur_opt=sur_opt, evals=jnp.array(n, jnp.int32), norm=norm)
 
         # Thesis variant: each inner step draws and evaluates a fresh batch.
         def body(carry, inputs):
-            sp, so, sigma, scale, mse_b, mse_a = carry
+            sp, so, sigma, scale, mse_b, mse_a, norm = carry
             k, step_key = inputs
             on = k < active
             x, c, e = draw(state.flow_params, step_key, n, state.epoch)
@@ -713,26 +734,31 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             x = joint(x, e)
             r_hat, sig, sc = fit_scale(r)
             w = ok.astype(jnp.float32)
+            if norm is not None:  # the first inner batch's normalisation, for the whole epoch
+                norm = jax.tree.map(lambda new, old: jnp.where(k == 0, new, old), input_norm(x, w), norm)
             if config.exact_reward_gradient:
-                sp_new, so_new, loss = sp, so, surrogate.mse(sp, x, r_hat, w)
+                sp_new, so_new, loss = sp, so, surrogate.mse(sp, x, r_hat, w, norm)
             else:
-                sp_new, so_new, loss = surrogate.step(sp, so, x, r_hat, hyper.surrogate_lr, w)
+                sp_new, so_new, loss = surrogate.step(sp, so, x, r_hat, hyper.surrogate_lr, w, norm)
             sp, so = jax.tree.map(lambda a, b: jnp.where(on, a, b), (sp_new, so_new), (sp, so))
-            mse_after = surrogate.mse(sp, x, r_hat, w)
+            mse_after = surrogate.mse(sp, x, r_hat, w, norm)
             pick = lambda new, old: jnp.where(on, new, old)
             carry = (sp, so, pick(sig, sigma), pick(sc, scale),
-                     jnp.where(k == 0, loss, mse_b), pick(mse_after, mse_a))
+                     jnp.where(k == 0, loss, mse_b), pick(mse_after, mse_a), norm)
             return carry, (x, r, ok & on, jnp.where(on, n_bad, 0))
 
         keys = jax.random.split(key, num_inner)
+        norm0 = None
+        if config.surrogate_inputs == "batch":
+            norm0 = (jnp.zeros(joint_dim, jnp.float32), jnp.ones(joint_dim, jnp.float32))
         init = (state.sur_params, state.sur_opt_state, jnp.float32(0), jnp.float32(1),
-                jnp.float32(0), jnp.float32(0))
-        (sp, so, sigma, scale, mse_b, mse_a), (xs, rs, oks, bads) = jax.lax.scan(
+                jnp.float32(0), jnp.float32(0), norm0)
+        (sp, so, sigma, scale, mse_b, mse_a, norm), (xs, rs, oks, bads) = jax.lax.scan(
             body, init, (jnp.arange(num_inner), keys))
         n_active = jnp.sum(jnp.arange(num_inner) < active).astype(jnp.int32)
         return dict(x=xs.reshape(-1, joint_dim), r=rs.reshape(-1), ok=oks.reshape(-1),
                     n_bad=jnp.sum(bads), sigma=sigma, scale=scale, mse_before=mse_b,
-                    mse_after=mse_a, sur_params=sp, sur_opt=so, evals=n_active * n)
+                    mse_after=mse_a, sur_params=sp, sur_opt=so, evals=n_active * n, norm=norm)
 
     def epoch(state: TrainState, key: jax.Array):
         hyper = state.hyper
@@ -780,7 +806,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
                 exact = target.reward if not contextual else (lambda x: target.reward(x, c_loss))
                 reward_fn = lambda x: exact(x) / temperature
             else:
-                reward_fn = lambda x: loss_scale * surrogate.apply(sur_params, joint(x, e_loss))
+                reward_fn = lambda x: loss_scale * surrogate.apply(sur_params, joint(x, e_loss), fit["norm"])
 
             def loss_fn(params):
                 return policy_loss(
@@ -875,7 +901,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             entropy=-jnp.mean(log_p),
             reward_mean=jnp.sum(w * r) / jnp.maximum(jnp.sum(w), 1.0),
             nonfinite_count=n_bad,
-            surrogate_mse=surrogate.mse(state.sur_params, z, r / state.reward_scale, w))
+            surrogate_mse=surrogate.mse(state.sur_params, z, r / state.reward_scale, w, input_norm(z, w)))
         return out
 
     def evaluate(state: TrainState, key: jax.Array, num_samples: int) -> dict:
@@ -885,7 +911,8 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         earlier coverage_of_hits and the (K,) assignment_counts they come from) plus:
         entropy = −mean log p,
         reward_mean (non-finite rewards replaced as in training), surrogate_mse of
-        f against r / reward_scale on these samples, buffer_fill, alpha, beta, epoch.
+        f against r / reward_scale on these samples (with ``surrogate_inputs="batch"``
+        normalised by these samples), buffer_fill, alpha, beta, epoch.
 
         A contextual target: ``num_samples`` samples of p(· | c_j) at each of the J
         held-out ``target.eval_contexts`` (one after another, lax.map); every entry is the

@@ -259,9 +259,11 @@ def test_config_validation_and_flags():
     assert configs.from_dict(cfg.to_dict()) == cfg
     fv2 = flags.FlagValues()
     configs.define_flags(fv2)
-    fv2(["prog", "--target=planar_vips", "--nounscale", "--anneal_to_posterior=1000,500"])
+    fv2(["prog", "--target=planar_vips", "--nounscale", "--anneal_to_posterior=1000,500", "--surrogate_inputs=batch"])
     annealed = configs.from_flags(fv2)
     assert configs.train_config(annealed).anneal_to_posterior == (1000.0, 500.0)
+    assert configs.train_config(annealed).surrogate_inputs == "batch"
+    assert configs.train_config(configs.RunConfig()).surrogate_inputs == "box"
     assert configs.train_config(configs.RunConfig()).anneal_to_posterior is None
     assert configs.from_dict(annealed.to_dict()) == annealed
     bad = [dict(target="x"), dict(flow="x"), dict(epochs=0), dict(hidden=-1), dict(p_c=0.5), dict(beta=-1.0),
@@ -273,7 +275,7 @@ def test_config_validation_and_flags():
            dict(context_curriculum=(0.1, 0.0)), dict(context_curriculum=(0.1,)),
            dict(anneal_to_posterior=(-1.0, 10.0)), dict(anneal_to_posterior=(0.0, 0.0)),
            dict(anneal_to_posterior=(0.0, 10.0), unscale=True),
-           dict(anneal_to_posterior=(0.0, 10.0), reward_temperature=(10.0, 0.0, 5.0))]
+           dict(anneal_to_posterior=(0.0, 10.0), reward_temperature=(10.0, 0.0, 5.0)), dict(surrogate_inputs="whitened")]
     for kw in bad:
         with pytest.raises(configs.ConfigError):
             configs.validate(configs.RunConfig(**kw))
@@ -281,7 +283,7 @@ def test_config_validation_and_flags():
     old = configs.RunConfig().to_dict()
     del old["flow_lr_decay"], old["tempered_weights"], old["reward_temperature"], old["context_curriculum"], old["beta_ramp"]
     del old["flow_steps"], old["scaled_weights"], old["weight_groups"], old["weight_group_elite"], old["reward_floor_quantile"]
-    del old["anneal_to_posterior"]
+    del old["anneal_to_posterior"], old["surrogate_inputs"]
     assert configs.saved_identity(old) == configs.RunConfig().identity()
     assert configs.saved_identity({**old, "bogus": 1})["bogus"] == 1  # unreadable: compared as stored
     with pytest.raises(configs.ConfigError, match="takes no argument"):

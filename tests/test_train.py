@@ -11,7 +11,8 @@ import envs
 from flowps_jax.buffer import pc_from_radius
 from flowps_jax.flows import make_flow
 from flowps_jax.schedules import alpha_schedule, beta_ramp_factor, beta_schedule, temperature_schedule
-from flowps_jax.surrogate import make_surrogate, scale_rewards
+from flowps_jax.losses import policy_loss
+from flowps_jax.surrogate import batch_normalizer, make_surrogate, scale_rewards
 from flowps_jax.train import (
     Hyper,
     TrainConfig,
@@ -73,6 +74,43 @@ def test_floor_rewards_and_the_floored_sigma(gmm_run):
         state, jax.random.key(5))
     assert 0 < float(floored[1]["sigma"]) < float(raw[1]["sigma"])
     np.testing.assert_array_equal(floored[0].buffer.r, raw[0].buffer.r)  # same samples, raw rewards
+
+
+def test_surrogate_inputs_batch_fits_and_steers_with_the_batch_normalisation(gmm_run):
+    """surrogate_inputs="batch": the epoch's fit and its loss use the normalisation of the epoch's own
+    batch, rebuilt here from the same keys (not the box's, which gives other parameters)."""
+    for bad in dict(surrogate_inputs="whiten"), dict(surrogate_inputs="batch", exact_reward_gradient=True):
+        with pytest.raises(ValueError, match="surrogate_inputs"):
+            TrainConfig(**bad)
+    target, _, _, init = gmm_run
+    hyper = default_hyper(**_HYPER)
+    state = init(jax.random.key(4), hyper)
+    flow = _small_flow(target)
+    cfg = dataclasses.replace(_CFG, surrogate_inputs="batch")
+    new, m = jax.jit(make_trainer(flow, target, cfg).epoch)(state, jax.random.key(5))
+    boxed, _ = jax.jit(make_trainer(flow, target, _CFG).epoch)(state, jax.random.key(5))
+    k_fit, k_loss = jax.random.split(jax.random.key(5))
+    x = flow.sample_and_log_prob(state.flow_params, k_fit, cfg.batch_size)[0]
+    r_hat = scale_rewards(target.reward(x))[0]
+    ones = jnp.ones(cfg.batch_size)
+    low, high = np.asarray(target.low, np.float32), np.asarray(target.high, np.float32)
+    norm = batch_normalizer(x, ones, 1e-3 * (high - low) / 2)
+    sur = make_surrogate(target.dim, hidden=cfg.surrogate_hidden, low=low, high=high)
+    sp, _, _ = jax.jit(lambda p, o: sur.fit(p, o, x, r_hat, cfg.inner_iters, hyper.surrogate_lr,
+                                            weights=ones, norm=norm))(state.sur_params, state.sur_opt_state)
+    for a, b in zip(jax.tree.leaves(new.sur_params), jax.tree.leaves(sp)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    assert not all(np.allclose(a, b, atol=1e-4) for a, b in
+                   zip(jax.tree.leaves(boxed.sur_params), jax.tree.leaves(sp)))
+    np.testing.assert_allclose(m["surrogate_mse"], sur.mse(sp, x, r_hat, ones, norm), rtol=1e-4)
+    _, parts = policy_loss(state.flow_params, k_loss, flow=flow, reward_fn=lambda z: sur.apply(sp, z, norm),
+                           num_samples=cfg.loss_batch_size, alpha=float(m["alpha"]), beta=0.0,
+                           buffer_x=new.buffer.x, buffer_r=new.buffer.r, buffer_valid=new.buffer.valid)
+    np.testing.assert_allclose(m["i_projection"], parts.i_projection, rtol=1e-4)
+    _, parts_box = policy_loss(state.flow_params, k_loss, flow=flow, reward_fn=lambda z: sur.apply(sp, z),
+                               num_samples=cfg.loss_batch_size, alpha=float(m["alpha"]), beta=0.0,
+                               buffer_x=new.buffer.x, buffer_r=new.buffer.r, buffer_valid=new.buffer.valid)
+    assert abs(float(parts_box.i_projection) - float(parts.i_projection)) > 1e-2 * abs(float(parts.i_projection))
 
 
 def test_surrogate_fit_matches_manual_adam_and_reduces_error():
@@ -137,6 +175,27 @@ def test_config_and_hyper_validation():
     target = envs.make_target("gmm")
     with pytest.raises(ValueError, match="dim"):
         make_trainer(make_flow("affine", 3, num_layers=2), target, TrainConfig())
+
+
+def test_batch_normalizer_against_float64_and_the_box_it_stands_for():
+    """(m, h) = the weighted mean and 2·std (float64 reference), floored; apply(x, (m, h)) is the
+    box-normalised surrogate of the box [m − h, m + h]."""
+    rng = np.random.default_rng(3)
+    x = (rng.standard_normal((300, 3)) * [0.01, 2.0, 0.0] + [0.5, -1.0, 3.0]).astype(np.float32)
+    w = (rng.uniform(size=300) > 0.3).astype(np.float32)
+    m, h = batch_normalizer(x, w, min_half=[1e-3, 1e-3, 1e-3])
+    x64, w64 = x.astype(np.float64), w / w.sum()
+    mean = (w64[:, None] * x64).sum(0)
+    std = np.sqrt((w64[:, None] * (x64 - mean) ** 2).sum(0))
+    np.testing.assert_allclose(m, mean, rtol=1e-5)
+    np.testing.assert_allclose(h, [2 * std[0], 2 * std[1], 1e-3], rtol=1e-4)  # the constant column is floored
+    m_all, _ = batch_normalizer(x)
+    np.testing.assert_allclose(m_all, x64.mean(0), rtol=1e-5)
+    sur = make_surrogate(3, hidden=(8,), low=[-9.0] * 3, high=[9.0] * 3)
+    params = sur.init(jax.random.key(0))
+    boxed = make_surrogate(3, hidden=(8,), low=np.asarray(m - h), high=np.asarray(m + h))
+    np.testing.assert_allclose(sur.apply(params, x, (m, h)), boxed.apply(params, x), rtol=2e-5, atol=1e-6)
+    assert not np.allclose(sur.apply(params, x, (m, h)), sur.apply(params, x), atol=1e-3)
 
 
 # ------------------------------------------------------------------- whole epochs/runs
