@@ -78,7 +78,8 @@ def test_floor_rewards_and_the_floored_sigma(gmm_run):
 
 def test_surrogate_inputs_batch_fits_and_steers_with_the_batch_normalisation(gmm_run):
     """surrogate_inputs="batch": the epoch's fit and its loss use the normalisation of the epoch's own
-    batch, rebuilt here from the same keys (not the box's, which gives other parameters)."""
+    batch, rebuilt here from the same keys (not the box's, which gives other parameters); with
+    fresh_inner_samples every inner step uses the first inner batch's."""
     for bad in dict(surrogate_inputs="whiten"), dict(surrogate_inputs="batch", exact_reward_gradient=True):
         with pytest.raises(ValueError, match="surrogate_inputs"):
             TrainConfig(**bad)
@@ -88,7 +89,6 @@ def test_surrogate_inputs_batch_fits_and_steers_with_the_batch_normalisation(gmm
     flow = _small_flow(target)
     cfg = dataclasses.replace(_CFG, surrogate_inputs="batch")
     new, m = jax.jit(make_trainer(flow, target, cfg).epoch)(state, jax.random.key(5))
-    boxed, _ = jax.jit(make_trainer(flow, target, _CFG).epoch)(state, jax.random.key(5))
     k_fit, k_loss = jax.random.split(jax.random.key(5))
     x = flow.sample_and_log_prob(state.flow_params, k_fit, cfg.batch_size)[0]
     r_hat = scale_rewards(target.reward(x))[0]
@@ -96,12 +96,12 @@ def test_surrogate_inputs_batch_fits_and_steers_with_the_batch_normalisation(gmm
     low, high = np.asarray(target.low, np.float32), np.asarray(target.high, np.float32)
     norm = batch_normalizer(x, ones, 1e-3 * (high - low) / 2)
     sur = make_surrogate(target.dim, hidden=cfg.surrogate_hidden, low=low, high=high)
-    sp, _, _ = jax.jit(lambda p, o: sur.fit(p, o, x, r_hat, cfg.inner_iters, hyper.surrogate_lr,
-                                            weights=ones, norm=norm))(state.sur_params, state.sur_opt_state)
+    fit = jax.jit(lambda p, o, nm: sur.fit(p, o, x, r_hat, cfg.inner_iters, hyper.surrogate_lr, weights=ones, norm=nm))
+    sp, _, _ = fit(state.sur_params, state.sur_opt_state, norm)
     for a, b in zip(jax.tree.leaves(new.sur_params), jax.tree.leaves(sp)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
-    assert not all(np.allclose(a, b, atol=1e-4) for a, b in
-                   zip(jax.tree.leaves(boxed.sur_params), jax.tree.leaves(sp)))
+    boxed = fit(state.sur_params, state.sur_opt_state, (jnp.asarray((low + high) / 2), jnp.asarray((high - low) / 2)))[0]
+    assert not all(np.allclose(a, b, atol=1e-4) for a, b in zip(jax.tree.leaves(boxed), jax.tree.leaves(sp)))
     np.testing.assert_allclose(m["surrogate_mse"], sur.mse(sp, x, r_hat, ones, norm), rtol=1e-4)
     _, parts = policy_loss(state.flow_params, k_loss, flow=flow, reward_fn=lambda z: sur.apply(sp, z, norm),
                            num_samples=cfg.loss_batch_size, alpha=float(m["alpha"]), beta=0.0,
@@ -111,6 +111,18 @@ def test_surrogate_inputs_batch_fits_and_steers_with_the_batch_normalisation(gmm
                                num_samples=cfg.loss_batch_size, alpha=float(m["alpha"]), beta=0.0,
                                buffer_x=new.buffer.x, buffer_r=new.buffer.r, buffer_valid=new.buffer.valid)
     assert abs(float(parts_box.i_projection) - float(parts.i_projection)) > 1e-2 * abs(float(parts.i_projection))
+    # the thesis's loop (a fresh batch per inner step): the first inner batch's normalisation for every step
+    fresh_cfg = dataclasses.replace(cfg, fresh_inner_samples=True)
+    fresh, _ = jax.jit(make_trainer(flow, target, fresh_cfg).epoch)(state, jax.random.key(5))
+    batches = [flow.sample_and_log_prob(state.flow_params, k, cfg.batch_size)[0]
+               for k in jax.random.split(k_fit, cfg.inner_iters)]
+    norm0 = batch_normalizer(batches[0], ones, 1e-3 * (high - low) / 2)
+    step = jax.jit(sur.step)
+    sp, so = state.sur_params, state.sur_opt_state
+    for xb in batches:
+        sp, so, _ = step(sp, so, xb, scale_rewards(target.reward(xb))[0], hyper.surrogate_lr, ones, norm0)
+    for a, b in zip(jax.tree.leaves(fresh.sur_params), jax.tree.leaves(sp)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
 
 def test_surrogate_fit_matches_manual_adam_and_reduces_error():
