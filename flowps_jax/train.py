@@ -374,7 +374,8 @@ class TrainConfig:
       "batch" by the epoch's batch itself, z = (x − m) / h with its mean m and h = 2·std per
       dimension (floored at 1e-3 of the box's half-width; ``surrogate.batch_normalizer``), the
       same (m, h) for the fit and the loss of that epoch (with ``fresh_inner_samples``: the first
-      inner batch's); ``evaluate`` normalises by its own samples. A policy that has narrowed to a
+      inner batch's); ``evaluate`` normalises by its own samples; a contextual target's context
+      features keep their box normalisation. A policy that has narrowed to a
       small part of the box is then fitted at the scale it spans (project option, METHOD.md §7;
       refused with ``exact_reward_gradient``, which fits no surrogate).
     reward_floor_quantile: None (default) or q in (0, 1): step 2 floors the batch's rewards at
@@ -600,11 +601,20 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
                          method=config.buffer_method, **box)
     surrogate = make_surrogate(joint_dim, hidden=config.surrogate_hidden, activation=config.surrogate_activation,
                                low=joint_low, high=joint_high)
-    min_half = 1e-3 * (joint_high - joint_low) / 2.0
+    min_half = 1e-3 * (high - low) / 2.0
+    feature_centre = (joint_low[dim:] + joint_high[dim:]) / 2.0
+    feature_half = (joint_high[dim:] - joint_low[dim:]) / 2.0
 
     def input_norm(x, w):
-        """The surrogate's input normalisation for batch x (valid mask w): None is the box's."""
-        return batch_normalizer(x, w, min_half) if config.surrogate_inputs == "batch" else None
+        """The surrogate's input normalisation for the joint batch x (valid mask w): None is the box's.
+        With batch inputs the actions are normalised by the batch, a contextual target's context
+        features by their box (they follow ρ, not the policy, and ``evaluate`` sees one context)."""
+        if config.surrogate_inputs != "batch":
+            return None
+        m, h = batch_normalizer(x[:, :dim], w, min_half)
+        if contextual:
+            m, h = jnp.concatenate([m, feature_centre]), jnp.concatenate([h, feature_half])
+        return m, h
 
     flow_opt = optax.scale_by_adam()
     if config.flow_grad_clip is not None:

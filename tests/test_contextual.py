@@ -209,3 +209,35 @@ def test_context_curriculum_errors(target):
     with pytest.raises(ValueError, match=r"context_anchor of gmm_rot must be finite of shape \(1,\), got"):
         dataclasses.replace(target, context_anchor=np.zeros(2))
     np.testing.assert_array_equal(target.context_anchor, [0.0])
+
+
+def test_batch_surrogate_inputs_normalise_the_actions_by_the_batch_and_the_features_by_their_box(target):
+    """surrogate_inputs="batch" on a contextual target: the epoch's fit equals one rebuilt with the
+    batch's mean ± 2 std for the actions and the box for the context features (which follow ρ, and
+    of which ``evaluate`` sees one at a time)."""
+    from flowps_jax.surrogate import batch_normalizer, make_surrogate, scale_rewards
+
+    flow, trainer = _tiny_trainer(target, pretrain_steps=0, surrogate_inputs="batch")
+    hyper = default_hyper()
+    state = jax.jit(trainer.init)(jax.random.key(0), hyper)
+    new, _ = jax.jit(trainer.epoch)(state, jax.random.key(1))
+    k_fit, _ = jax.random.split(jax.random.key(1))
+    k_c, k_x = jax.random.split(k_fit)
+    c = target.sample_context(k_c, 32)
+    e = target.features(c)
+    x = flow.sample_and_log_prob(state.flow_params, k_x, 32, context=e)[0]
+    z = jnp.concatenate([x, e], axis=-1)
+    ones = jnp.ones(32)
+    low, high = np.asarray(target.low, np.float32), np.asarray(target.high, np.float32)
+    m, h = batch_normalizer(x, ones, 1e-3 * (high - low) / 2)
+    f_low, f_high = np.asarray(target.feature_low, np.float32), np.asarray(target.feature_high, np.float32)
+    norm = (jnp.concatenate([m, (f_low + f_high) / 2]), jnp.concatenate([h, (f_high - f_low) / 2]))
+    sur = make_surrogate(4, hidden=(64, 64), low=np.concatenate([low, f_low]), high=np.concatenate([high, f_high]))
+    r_hat = scale_rewards(target.reward(x, c))[0]
+    fit = jax.jit(lambda nm: sur.fit(state.sur_params, state.sur_opt_state, z, r_hat, 2, hyper.surrogate_lr,
+                                     weights=ones, norm=nm)[0])
+    for a, b in zip(jax.tree.leaves(new.sur_params), jax.tree.leaves(fit(norm))):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    batch_features = batch_normalizer(z, ones, 1e-3 * np.ones(4, np.float32))  # the features by the batch too
+    assert not all(np.allclose(a, b, atol=1e-4) for a, b in
+                   zip(jax.tree.leaves(new.sur_params), jax.tree.leaves(fit(batch_features))))
