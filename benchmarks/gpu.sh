@@ -16,7 +16,7 @@
 #                                                    #   unscale (benchmarks/grasp_ceiling.md)
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
 #   bash benchmarks/gpu.sh physics SECONDS           # grasp_physics yardsticks with MJX agreement and speed
-#                                                    #   (PHYS_PRESETS, default: default,firm_pads_mu15)
+#                                                    #   (PHYS_PRESETS, default: default,stiff_elliptic_nostuds_ls2,firm_pads_mu15)
 #   bash benchmarks/gpu.sh step7 SECONDS             # grasp_train_step: the grasp7 training step, MJX vs plain
 #                                                    #   MuJoCo, 1 and STEP_SEEDS (4) seeds, merged and nested
 #   bash benchmarks/gpu.sh profile SECONDS           # grasp_profile: mjx.step's phases at 2,000 attempts
@@ -145,7 +145,7 @@ case $phase in
       --json="$out/grasp_sim.jsonl" 2>&1 | grep -v -i warp | tee "$out/grasp_sim.log" | tail -n 14
     ;;
   physics)
-    timeout "$1" python3 benchmarks/grasp_physics.py --presets=${PHYS_PRESETS:-default,firm_pads_mu15} \
+    timeout "$1" python3 benchmarks/grasp_physics.py --presets=${PHYS_PRESETS:-default,stiff_elliptic_nostuds_ls2,firm_pads_mu15} \
       --attempts=500 --mjx --chunk=2000 --time_batch=2000 --repeats=3 --json="$out/physics.jsonl" 2>&1 \
       | grep -v -i warp | tee "$out/physics.log" | tail -n 14
     ;;

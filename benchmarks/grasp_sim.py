@@ -43,15 +43,19 @@ _LEAN = dict(use_stud_pairs=False, finger_condim_floor=1)
 #: time constant 2 dt = 10 ms, impedance 0.9..0.95, fingers closing at 0.4 m/s, studs simulated.
 _SOFT40 = dict(timestep=0.005, cone="pyramidal", iterations=8, ls_iterations=4,
                contact_timeconst=0.0, contact_solimp=(0.9, 0.95, 0.001), finger_damping=5.0,
-               close_time=0.09, use_stud_pairs=True)
+               close_time=0.09, use_stud_pairs=True, contact_stiffness=0.0,
+               contact_damping=0.0, pad_friction=1.0, finger_condim_floor=3)
 #: Stiff contacts: 4 ms steps, contact time constant 8 ms, impedance 0.95..0.99, fingers
 #: closing at 0.2 m/s (damping 10 N s/m) for 0.17 s: 70 steps.
 _STIFF = dict(timestep=0.004, contact_timeconst=0.008, contact_solimp=(0.95, 0.99, 0.001),
-              finger_damping=10.0, close_time=0.17)
+              finger_damping=10.0, close_time=0.17, contact_stiffness=0.0, contact_damping=0.0,
+              pad_friction=1.0)
 
 
-#: Firmer pads on the default (see PRESETS["firm_pads"]).
-_FIRM_PADS = dict(pad_friction=1.3, contact_stiffness=11719.0, contact_damping=250.0)
+#: Firmer pads on stiff_elliptic_nostuds_ls2 (see PRESETS["firm_pads"]).
+_FIRM_PADS = dict(_STIFF, cone="elliptic", iterations=4, ls_iterations=2, use_stud_pairs=False,
+                  finger_condim_floor=3, pad_friction=1.3, contact_stiffness=11719.0,
+                  contact_damping=250.0)
 
 
 def _stiff(cone, iterations, ls_iterations, studs, condim_floor=3):
@@ -62,8 +66,17 @@ def _stiff(cone, iterations, ls_iterations, studs, condim_floor=3):
 #: The physics configurations compared (GraspConfig overrides); docs/grasp.md and
 #: benchmarks/grasp_sim.md record what each one measured.
 PRESETS = {
-    # GraspConfig(): stiff contacts, elliptic cones, Newton 4 / line search 2, no stud pairs
+    # GraspConfig() (2026-12-23 on): firm_pyramidal_lean
     "default": {},
+    # firm pads (pad-brick friction 1.5, the contact spring at 3/4 of the (8 ms, 1) one's,
+    # given directly as MuJoCo's solref (-stiffness, -damping) = (-11719 /s^2, -250 /s); the
+    # (8 ms, 1) form is (-15625, -250)) with pyramidal cones, no stud pairs, frictionless
+    # finger-floor contacts, Newton 4 / line search 2: GraspConfig()'s fields written out
+    "firm_pyramidal_lean": dict(_STIFF, cone="pyramidal", iterations=4, ls_iterations=2,
+                                use_stud_pairs=False, finger_condim_floor=1, pad_friction=1.5,
+                                contact_stiffness=11719.0, contact_damping=250.0),
+    # the default of 2026-12-16 .. 2026-12-22: stiff contacts (8 ms, 1), elliptic cones,
+    # Newton 4 / line search 2, no stud pairs, pad friction 1.0
     "stiff_elliptic_nostuds_ls2": _stiff("elliptic", 4, 2, False),
     "stiff_elliptic_nostuds": _stiff("elliptic", 4, 4, False),
     "stiff_elliptic": _stiff("elliptic", 8, 4, True),
@@ -71,17 +84,15 @@ PRESETS = {
     "stiff_elliptic_it4_ls2": _stiff("elliptic", 4, 2, True),
     "stiff_elliptic_it2": _stiff("elliptic", 2, 4, True),
     "stiff_pyramidal": _stiff("pyramidal", 8, 4, True),
-    # the fastest: pyramidal cones, no stud pairs, frictionless finger-floor contacts
-    # (MJX has no condim-1 contact with elliptic cones)
+    # pyramidal cones, no stud pairs, frictionless finger-floor contacts (MJX has no condim-1
+    # contact with elliptic cones): the default's program, with the (8 ms, 1) pads
     "stiff_pyramidal_lean": _stiff("pyramidal", 4, 4, False, 1),
     "stiff_pyramidal_lean_ls2": _stiff("pyramidal", 4, 2, False, 1),
-    # the default with firmer pads: pad-brick friction 1.3 (a rubber pad on ABS) and the contact
-    # spring at 3/4 of the default's, given directly as MuJoCo's solref (-stiffness, -damping)
-    # = (-11719 /s^2, -250 /s) (the default's (8 ms, 1) is (-15625, -250)): the brick slips
-    # less in the pads and is kicked less when both pads meet it. With friction 1.5
-    # (firm_pads_mu15) 2 of 5,400 attempts went deeper than 3 mm (the default: 19), with
-    # friction 1.3 as few on the set it was chosen on but not on another
-    # (benchmarks/grasp_sim.md, "Impacts without more steps")
+    # stiff_elliptic_nostuds_ls2 with firmer pads: pad-brick friction 1.3 (a rubber pad on
+    # ABS) and the firm spring above: the brick slips less in the pads and is kicked less when
+    # both pads meet it. With friction 1.5 (firm_pads_mu15) 2 of 5,400 attempts went deeper
+    # than 3 mm (stiff_elliptic_nostuds_ls2: 19), with friction 1.3 as few on the set it was
+    # chosen on but not on another (benchmarks/grasp_sim.md, "Impacts without more steps")
     "firm_pads": _FIRM_PADS,
     "firm_pads_mu15": dict(_FIRM_PADS, pad_friction=1.5),
     # the earlier default and its variants

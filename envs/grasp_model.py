@@ -127,7 +127,8 @@ class GraspConfig:
       -b v - k d(r) r with k = stiffness / dmax^2 and b = damping / dmax (1/s^2, 1/s; the
       reference safety clamp of the time constant does not apply), each replacing its half of
       the time-constant form (the time constant form has k = 1 / (dmax tc dampratio)^2,
-      b = 2 / (dmax tc)).  contact_solimp: (dmin, dmax, width) or (dmin, dmax, width, midpoint,
+      b = 2 / (dmax tc)); the default (-11719, -250) is the damping of (8 ms, 1) with 3/4 of its
+      spring, contact_timeconst and contact_dampratio then unused.  contact_solimp: (dmin, dmax, width) or (dmin, dmax, width, midpoint,
       power) of the pairs (midpoint 0.5, power 2 when left out).
       pad_friction: sliding friction of finger-brick pairs.  floor_friction: of brick-floor
       and finger-floor pairs.  finger_condim_floor: condim of the finger-floor pairs.
@@ -167,18 +168,18 @@ class GraspConfig:
     timestep: float = 0.004
     integrator: str = "euler"
     implicit_damping: bool = False
-    cone: str = "elliptic"
+    cone: str = "pyramidal"
     solver: str = "newton"
     iterations: int = 4
     ls_iterations: int = 2
     contact_timeconst: float = 0.008
     contact_dampratio: float = 1.0
-    contact_stiffness: float = 0.0
-    contact_damping: float = 0.0
+    contact_stiffness: float = 11719.0
+    contact_damping: float = 250.0
     contact_solimp: tuple = (0.95, 0.99, 0.001)
-    pad_friction: float = 1.0
+    pad_friction: float = 1.5
     floor_friction: float = 0.5
-    finger_condim_floor: int = 3
+    finger_condim_floor: int = 1
     use_stud_pairs: bool = False
     finger_force: float = 2.0
     finger_kp: float = 2000.0

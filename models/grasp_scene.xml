@@ -29,8 +29,10 @@
     through the studs: they are not simulated).
   Every physics setting of the default configuration (envs.grasp.GraspConfig()) is written in
   this file: 4 ms steps, semi-implicit Euler with explicit joint damping (eulerdamp off),
-  elliptic friction cones, Newton with 4 iterations and 2 line-search steps; contact solref
-  (0.008 s, 1) and solimp (0.95, 0.99, 0.001); finger damping 10 N s/m (closing speed 0.2 m/s).
+  pyramidal friction cones, Newton with 4 iterations and 2 line-search steps; contact solref
+  (-11719, -250) (direct stiffness and damping) and solimp (0.95, 0.99, 0.001); pad friction
+  1.5, floor friction 0.5, frictionless finger-floor contacts; finger damping 10 N s/m
+  (closing speed 0.2 m/s).
   What the builder (envs/grasp_model.py, build_models) changes: for the default config, only
   the mount servo gains, which it recomputes from the mass matrix (kp = M w^2, damping
   kv = 2 w M, w = 100 rad/s; the values below are those results rounded to 4 digits); for any
@@ -40,7 +42,7 @@
 -->
 <mujoco model="grasp_scene">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.004" integrator="Euler" cone="elliptic" solver="Newton"
+  <option timestep="0.004" integrator="Euler" cone="pyramidal" solver="Newton"
           iterations="4" ls_iterations="2" gravity="0 0 -9.81">
     <flag eulerdamp="disable"/>
   </option>
@@ -147,19 +149,21 @@
   </equality>
 
   <contact>
-    <!-- solref: time constant 8 ms (2 steps), critically damped; solimp: impedance 0.95 at
-         the surface rising to 0.99 at 1 mm depth; friction: sliding, sliding, torsional,
-         rolling x2 (pads 1.0, floor 0.5); condim 3 (elliptic cone) -->
+    <!-- solref: direct (-stiffness, -damping) = (-11719 /s^2, -250 /s), the damping of a
+         critically damped 8 ms time constant (2 steps) with 3/4 of its spring; solimp:
+         impedance 0.95 at the surface rising to 0.99 at 1 mm depth; friction: sliding,
+         sliding, torsional, rolling x2 (pads 1.5, floor 0.5); condim 3 (pyramidal cone), 1
+         (frictionless) for the fingers on the floor -->
     <pair name="left_brick" geom1="finger_left" geom2="brick_body" condim="3"
-          friction="1 1 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
+          friction="1.5 1.5 0.005 0.0001 0.0001" solref="-11719 -250" solimp="0.95 0.99 0.001 0.5 2"/>
     <pair name="right_brick" geom1="finger_right" geom2="brick_body" condim="3"
-          friction="1 1 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
+          friction="1.5 1.5 0.005 0.0001 0.0001" solref="-11719 -250" solimp="0.95 0.99 0.001 0.5 2"/>
     <pair name="brick_floor" geom1="floor" geom2="brick_body" condim="3"
-          friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
-    <pair name="left_floor" geom1="floor" geom2="finger_left" condim="3"
-          friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
-    <pair name="right_floor" geom1="floor" geom2="finger_right" condim="3"
-          friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001 0.5 2"/>
+          friction="0.5 0.5 0.005 0.0001 0.0001" solref="-11719 -250" solimp="0.95 0.99 0.001 0.5 2"/>
+    <pair name="left_floor" geom1="floor" geom2="finger_left" condim="1"
+          friction="0.5 0.5 0.005 0.0001 0.0001" solref="-11719 -250" solimp="0.95 0.99 0.001 0.5 2"/>
+    <pair name="right_floor" geom1="floor" geom2="finger_right" condim="1"
+          friction="0.5 0.5 0.005 0.0001 0.0001" solref="-11719 -250" solimp="0.95 0.99 0.001 0.5 2"/>
   </contact>
 
   <actuator>

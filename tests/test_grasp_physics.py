@@ -5,7 +5,9 @@ On a small fixed set of near-brick attempts that start free (32 of benchmarks/gr
 survive a quarter of the timestep, and models/grasp_scene.xml is the model that runs. The
 earlier soft-contact default (preset soft40 of benchmarks/grasp_sim.py) fails the first two
 on this set (held median 1.32 mm, 23 of 64 attempts deeper than 3 mm, deepest 6.8 mm; 55 of
-64 verdicts kept), the default passes them (0.58 mm, 1, 3.0 mm; 62 of 64).
+64 verdicts kept), the default passes them (0.95 mm, p99 2.5 mm, none deeper than 3 mm,
+deepest 2.7 mm; 62 of 64; the elliptic stiff_elliptic_nostuds_ls2: 0.58 mm, p99 0.8 mm, 1,
+3.0 mm; 62 of 64).
 """
 
 import dataclasses
@@ -34,9 +36,10 @@ def test_held_bricks_stay_out_of_the_pads(attempts):
     _, (_, success, _), _, pen = attempts
     assert pen["held_attempts"] >= 30 and success.mean() > 0.4  # the set holds many grasps
     assert pen["pen_held_median_mm"] <= 1.0
-    assert pen["pen_held_p99_mm"] <= 1.5
+    assert pen["pen_held_p99_mm"] < gp.HALF_FINGER * 1e3
     # no pad passes through the brick's face or the brick through the 6 mm finger; a kicked
-    # brick can meet a closing pad 3 mm deep (1 of these 64, 0.3% of benchmark's 2,000)
+    # brick can meet a closing pad 3-4 mm deep (none of these 64; 0-0.5% of the benchmark's
+    # sets of 2,000)
     assert pen["pen_max_mm"] < 2 * gp.HALF_FINGER * 1e3
     assert pen["pen_over_half_finger"] <= 2
 
@@ -99,7 +102,8 @@ def test_bad_arguments_raise():
 
 
 #: Attempts of the benchmark (benchmarks/grasp_physics.py, 500 per distribution, the i-th
-#: drawn with seed + i) in which the default's pads go deeper than half a finger, by seed:
+#: drawn with seed + i) in which stiff_elliptic_nostuds_ls2's pads (elliptic cones, the
+#: (8 ms, 1) contacts, pad friction 1.0) go deeper than half a finger, by seed:
 #: the benchmark's own sets (seed 100) and an independent draw (seed 200). Mostly both pads
 #: meeting a centred brick that turns into them at the end of the closing.
 _DEEP_UNDER_DEFAULT = {100: {"bench": (103, 153), "upright": (320,), "grasp3": (202, 384, 424)},
@@ -107,14 +111,19 @@ _DEEP_UNDER_DEFAULT = {100: {"bench": (103, 153), "upright": (320,), "grasp3": (
 
 
 def test_firm_pads_keep_the_benchmarks_deepest_impacts_within_half_a_finger():
-    """Preset firm_pads_mu15 (pad friction 1.5, contact spring 3/4 of the default's) on the 13
-    attempts where the default goes 3.1-6.6 mm deep: none deeper than 3 mm, and it lifts the
-    brick at least as often; the default on the same attempts is the control."""
+    """Preset firm_pads_mu15 (pad friction 1.5, contact spring 3/4 of the (8 ms, 1) one's) on
+    the 13 attempts where stiff_elliptic_nostuds_ls2 goes 3.1-6.6 mm deep: none deeper than
+    3 mm, and it lifts the brick at least as often; stiff_elliptic_nostuds_ls2 on the same
+    attempts is the control."""
     from benchmarks.grasp_sim import PRESETS
 
-    firm = dataclasses.replace(gm.GraspConfig(), **PRESETS["firm_pads_mu15"])
+    def preset(name):
+        return dataclasses.replace(gm.GraspConfig(), **PRESETS[name])
+
+    firm = preset("firm_pads_mu15")
     assert firm.contact_stiffness == 11719.0 and firm.pad_friction == 1.5
-    with ReferenceRunner(gm.GraspConfig()) as runner:
+    assert firm.cone == "elliptic" and firm.finger_condim_floor == 3
+    with ReferenceRunner(preset("stiff_elliptic_nostuds_ls2")) as runner:
         x = np.concatenate([gp.free_actions(runner, dist, 500, seed=seed + i)[list(rows)]
                             for seed, picked in _DEEP_UNDER_DEFAULT.items()
                             for i, dist in enumerate(gp.DISTRIBUTIONS)
@@ -131,9 +140,12 @@ def test_firm_pads_keep_the_benchmarks_deepest_impacts_within_half_a_finger():
 
 
 def test_direct_solref_and_full_solimp_reach_the_model():
-    """contact_stiffness / contact_damping write MuJoCo's direct solref (-k, -b); the
-    default's (8 ms, 1) is the same reference spring (k = 1 / tc^2, b = 2 / tc before MuJoCo's
-    division by dmax), so its outcomes are unchanged; a 5-entry solimp is written as given."""
+    """contact_stiffness / contact_damping write MuJoCo's direct solref (-k, -b) (the default's
+    (-11719, -250)); the time-constant form (8 ms, 1) is the same reference spring as
+    (-15625, -250) (k = 1 / tc^2, b = 2 / tc before MuJoCo's division by dmax), so the two give
+    the same outcomes; a 5-entry solimp is written as given."""
+    np.testing.assert_allclose(gm.build_models(gm.GraspConfig()).sim.pair_solref,
+                               [[-11719.0, -250.0]] * 5)
     direct = dataclasses.replace(gm.GraspConfig(), contact_stiffness=1 / 0.008 ** 2,
                                  contact_damping=2 / 0.008,
                                  contact_solimp=(0.95, 0.99, 0.001, 0.4, 3.0))
@@ -141,9 +153,11 @@ def test_direct_solref_and_full_solimp_reach_the_model():
     np.testing.assert_allclose(sim.pair_solref, [[-15625.0, -250.0]] * sim.npair)
     np.testing.assert_allclose(sim.pair_solimp, [[0.95, 0.99, 0.001, 0.4, 3.0]] * sim.npair)
     same = dataclasses.replace(direct, contact_solimp=(0.95, 0.99, 0.001))
+    timeconst = dataclasses.replace(gm.GraspConfig(), contact_stiffness=0.0, contact_damping=0.0)
+    np.testing.assert_allclose(gm.build_models(timeconst).sim.pair_solref, [[0.008, 1.0]] * 5)
     x = np.array([[0.6, 0.0, 0.009, 0.0, 0.0, 0.0, 0.005],
                   [0.6, 0.003, 0.009, 0.0, 0.0, 0.3, 0.005]], np.float32)
-    with ReferenceRunner(gm.GraspConfig(), 1) as a, ReferenceRunner(same, 1) as b:
+    with ReferenceRunner(timeconst, 1) as a, ReferenceRunner(same, 1) as b:
         (_, s_a, i_a), q_a = gp.trajectories(a, x)
         (_, s_b, i_b), q_b = gp.trajectories(b, x)
     np.testing.assert_array_equal(s_a, s_b)
@@ -195,3 +209,23 @@ def test_benchmark_candidate_flag_errors_are_one_line(flag, message, capsys):
         bench.main([flag])
     assert exit_.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].endswith("error: " + message)
+
+
+def test_presets_write_out_the_default_and_the_one_before_it():
+    """benchmarks/grasp_sim.py's presets name every field they measured: firm_pyramidal_lean is
+    GraspConfig(), stiff_elliptic_nostuds_ls2 the elliptic (8 ms, 1) physics it replaced."""
+    from benchmarks.grasp_sim import PRESETS
+
+    default = gm.GraspConfig()
+    assert dataclasses.replace(default, **PRESETS["firm_pyramidal_lean"]) == default
+    before = gm.build_models(dataclasses.replace(default, **PRESETS["stiff_elliptic_nostuds_ls2"])).sim
+    now = gm.build_models(default).sim
+    assert before.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    assert now.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    np.testing.assert_allclose(before.pair_solref, [[0.008, 1.0]] * 5)
+    pads = [before.pair(name).id for name in ("left_brick", "right_brick")]
+    np.testing.assert_array_equal(before.pair_friction[pads, 0], 1.0)
+    np.testing.assert_array_equal(now.pair_friction[pads, 0], 1.5)
+    floor = [before.pair(name).id for name in ("left_floor", "right_floor")]
+    np.testing.assert_array_equal(before.pair_dim[floor], 3)
+    np.testing.assert_array_equal(now.pair_dim[floor], 1)
