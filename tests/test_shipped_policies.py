@@ -21,10 +21,11 @@ from experiments.sample import _surrogate_of, load_run
 MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
 SHIPPED = [name for name in envs.GRASP_TARGET_NAMES if os.path.isdir(os.path.join(MODELS, name))]
 # Required share of the top-10 by surrogate that grasp in one try. grasp3's policy succeeds
-# 81% of the time and its top-25 250 of 250 re-tries; grasp7's policy only 11% (BENCHMARKS.md),
-# its top-10 by surrogate 8-10 of 10 over five seeds, so 6 of 10 is far above the policy's own
-# rate (P(>= 6 of 10 | p = 0.11) < 1e-3) and fails if the surrogate ranking stops meaning anything.
-MIN_TOP10 = {"grasp3": 0.8, "grasp7": 0.6}
+# 92% of the time and its top-25 250 of 250 re-tries; grasp7's policy 27-32% of 512 samples
+# (keys 0-4), its top-10 by surrogate 7-9 of 10 over those keys (9 with key 0), so 7 of 10 is
+# well above the policy's own rate (P(>= 7 of 10 | p = 0.3) ~ 0.01) and fails if the surrogate
+# ranking stops meaning anything.
+MIN_TOP10 = {"grasp3": 0.8, "grasp7": 0.7}
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
@@ -44,18 +45,19 @@ def test_shipped_policy_top_samples_succeed(name):
 
 
 # Samples (4096 drawn with key 0, the first 256 kept) with their log-densities, and the
-# log-densities at 256 points uniform in the box, of the shipped policies as the code
+# log-densities at 256 points uniform in the box, of the shipped policies: grasp3's as the code
 # wrote them before the rq-spline conditioner dropped the two edge slopes per dimension
-# that distrax ignores; the checkpoints were converted by deleting exactly those output
-# columns (legacy_edge_slope_columns in flowps_jax/flows/rq_spline.py), so the policies
-# must reproduce these to float32 round-off (they did bitwise on the CPU that recorded them).
+# that distrax ignores (its checkpoint was converted by deleting exactly those output
+# columns, legacy_edge_slope_columns in flowps_jax/flows/rq_spline.py), grasp7's as the current
+# code wrote them on the 2-core CPU that trained it; the policies must reproduce these to
+# float32 round-off (they did bitwise on the CPU that recorded them).
 # The log-densities sum eight layers' log-determinants in float32: at the box points a float64
-# evaluation of the same parameters differs from the float32 one by up to 7.6e-4 (grasp7; 3.7e-4
-# grasp3), and float32 on another x86 CPU (its vectorised exp / log) differs from the recorded
+# evaluation of the same parameters differs from the float32 one by up to 7.6e-4 (the grasp7
+# policy shipped before this one; 3.7e-4 grasp3), and float32 on another x86 CPU (its vectorised exp / log) differs from the recorded
 # values by up to 3.0e-4, so log-densities are compared to 1e-3, far below what a changed
 # parameter or layer order moves (order 1).
 # The samples themselves: float32 on an H200 (jax 0.11) differs from the recorded CPU samples by
-# up to 3.6e-5 (grasp7), so they are compared to 2e-4.
+# up to 3.6e-5 (the grasp7 policy shipped before), so they are compared to 2e-4.
 REFERENCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "shipped_policy_samples.npz")
 LOG_P_ATOL = 1e-3
 X_ATOL = 2e-4
