@@ -128,8 +128,9 @@ class GraspConfig:
       reference safety clamp of the time constant does not apply), each replacing its half of
       the time-constant form (the time constant form has k = 1 / (dmax tc dampratio)^2,
       b = 2 / (dmax tc)); the default (-11719, -250) is the damping of (8 ms, 1) with 3/4 of its
-      spring, contact_timeconst and contact_dampratio then unused.  contact_solimp: (dmin, dmax, width) or (dmin, dmax, width, midpoint,
-      power) of the pairs (midpoint 0.5, power 2 when left out).
+      spring, so contact_timeconst and contact_dampratio act only where contact_stiffness and
+      contact_damping are set to 0.  contact_solimp: (dmin, dmax, width) or (dmin, dmax,
+      width, midpoint, power) of the pairs (midpoint 0.5, power 2 when left out).
       pad_friction: sliding friction of finger-brick pairs.  floor_friction: of brick-floor
       and finger-floor pairs.  finger_condim_floor: condim of the finger-floor pairs.
       use_stud_pairs: simulate finger-stud contacts (the stud envelope box).
