@@ -20,12 +20,13 @@ from experiments.sample import _surrogate_of, load_run
 
 MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
 SHIPPED = [name for name in envs.GRASP_TARGET_NAMES if os.path.isdir(os.path.join(MODELS, name))]
-# Required share of the top-10 by surrogate that grasp in one try. grasp3's policy succeeds
-# 92% of the time and its top-25 250 of 250 re-tries; grasp7's policy 27-32% of 512 samples
-# (keys 0-4), its top-10 by surrogate 7-9 of 10 over those keys (9 with key 0), so 7 of 10 is
-# well above the policy's own rate (P(>= 7 of 10 | p = 0.3) ~ 0.01) and fails if the surrogate
-# ranking stops meaning anything.
+# Required shares of the top-10 by surrogate, and of all 512 samples, that grasp in one try.
+# grasp3's policy succeeds 92% of the time and its top-25 250 of 250 re-tries; grasp7's policy
+# 57-59% of 512 samples over keys 0-4, its top-10 by surrogate 7-9 of 10 (9 with key 0). At
+# these rates ten samples cannot tell a ranking from none, so the policy's own share carries
+# the check (P(< 45% of 512 | p = 0.58) ~ 1e-9).
 MIN_TOP10 = {"grasp3": 0.8, "grasp7": 0.7}
+MIN_POLICY = {"grasp3": 0.8, "grasp7": 0.45}
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
@@ -42,6 +43,9 @@ def test_shipped_policy_top_samples_succeed(name):
     x7 = np.asarray(expand_grasp3(x_top)) if name == "grasp3" else x_top
     _, success, _ = reference_rollout(x7)
     assert np.mean(success) >= MIN_TOP10[name], f"{name}: top-10 by surrogate succeeded {np.mean(success):.2f}"
+    x_all = np.asarray(expand_grasp3(x)) if name == "grasp3" else np.asarray(x)
+    _, success_all, _ = reference_rollout(x_all)
+    assert np.mean(success_all) >= MIN_POLICY[name], f"{name}: policy samples succeeded {np.mean(success_all):.2f}"
 
 
 # Samples (4096 drawn with key 0, the first 256 kept) with their log-densities, and the
