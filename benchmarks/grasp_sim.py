@@ -52,10 +52,9 @@ _STIFF = dict(timestep=0.004, contact_timeconst=0.008, contact_solimp=(0.95, 0.9
               pad_friction=1.0)
 
 
-#: Firmer pads on stiff_elliptic_nostuds_ls2 (see PRESETS["firm_pads"]).
-_FIRM_PADS = dict(_STIFF, cone="elliptic", iterations=4, ls_iterations=2, use_stud_pairs=False,
-                  finger_condim_floor=3, pad_friction=1.3, contact_stiffness=11719.0,
-                  contact_damping=250.0)
+#: The firm contact spring: MuJoCo's direct solref (-stiffness, -damping), 3/4 of the (8 ms, 1)
+#: spring (-15625, -250) with its damping.
+_FIRM_SPRING = dict(contact_stiffness=11719.0, contact_damping=250.0)
 
 
 def _stiff(cone, iterations, ls_iterations, studs, condim_floor=3):
@@ -72,9 +71,8 @@ PRESETS = {
     # given directly as MuJoCo's solref (-stiffness, -damping) = (-11719 /s^2, -250 /s); the
     # (8 ms, 1) form is (-15625, -250)) with pyramidal cones, no stud pairs, frictionless
     # finger-floor contacts, Newton 4 / line search 2: GraspConfig()'s fields written out
-    "firm_pyramidal_lean": dict(_STIFF, cone="pyramidal", iterations=4, ls_iterations=2,
-                                use_stud_pairs=False, finger_condim_floor=1, pad_friction=1.5,
-                                contact_stiffness=11719.0, contact_damping=250.0),
+    "firm_pyramidal_lean": dict(_stiff("pyramidal", 4, 2, False, 1), pad_friction=1.5,
+                                **_FIRM_SPRING),
     # the default of 2026-12-16 .. 2026-12-22: stiff contacts (8 ms, 1), elliptic cones,
     # Newton 4 / line search 2, no stud pairs, pad friction 1.0
     "stiff_elliptic_nostuds_ls2": _stiff("elliptic", 4, 2, False),
@@ -93,8 +91,8 @@ PRESETS = {
     # both pads meet it. With friction 1.5 (firm_pads_mu15) 2 of 5,400 attempts went deeper
     # than 3 mm (stiff_elliptic_nostuds_ls2: 19), with friction 1.3 as few on the set it was
     # chosen on but not on another (benchmarks/grasp_sim.md, "Impacts without more steps")
-    "firm_pads": _FIRM_PADS,
-    "firm_pads_mu15": dict(_FIRM_PADS, pad_friction=1.5),
+    "firm_pads": dict(_stiff("elliptic", 4, 2, False), pad_friction=1.3, **_FIRM_SPRING),
+    "firm_pads_mu15": dict(_stiff("elliptic", 4, 2, False), pad_friction=1.5, **_FIRM_SPRING),
     # the earlier default and its variants
     "soft40": _SOFT40,
     # the first three defaults (62 steps of 4 ms; implicit joint damping, finger kp 4000)

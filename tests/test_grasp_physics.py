@@ -101,6 +101,13 @@ def test_bad_arguments_raise():
             gp.free_actions(runner, "nowhere", 4, 0)
 
 
+def _preset(name: str) -> gm.GraspConfig:
+    """The GraspConfig of one of benchmarks/grasp_sim.py's PRESETS."""
+    from benchmarks.grasp_sim import PRESETS
+
+    return dataclasses.replace(gm.GraspConfig(), **PRESETS[name])
+
+
 #: Attempts of the benchmark (benchmarks/grasp_physics.py, 500 per distribution, the i-th
 #: drawn with seed + i) in which stiff_elliptic_nostuds_ls2's pads (elliptic cones, the
 #: (8 ms, 1) contacts, pad friction 1.0) go deeper than half a finger, by seed:
@@ -115,15 +122,10 @@ def test_firm_pads_keep_the_benchmarks_deepest_impacts_within_half_a_finger():
     the 13 attempts where stiff_elliptic_nostuds_ls2 goes 3.1-6.6 mm deep: none deeper than
     3 mm, and it lifts the brick at least as often; stiff_elliptic_nostuds_ls2 on the same
     attempts is the control."""
-    from benchmarks.grasp_sim import PRESETS
-
-    def preset(name):
-        return dataclasses.replace(gm.GraspConfig(), **PRESETS[name])
-
-    firm = preset("firm_pads_mu15")
+    firm = _preset("firm_pads_mu15")
     assert firm.contact_stiffness == 11719.0 and firm.pad_friction == 1.5
     assert firm.cone == "elliptic" and firm.finger_condim_floor == 3
-    with ReferenceRunner(preset("stiff_elliptic_nostuds_ls2")) as runner:
+    with ReferenceRunner(_preset("stiff_elliptic_nostuds_ls2")) as runner:
         x = np.concatenate([gp.free_actions(runner, dist, 500, seed=seed + i)[list(rows)]
                             for seed, picked in _DEEP_UNDER_DEFAULT.items()
                             for i, dist in enumerate(gp.DISTRIBUTIONS)
@@ -214,11 +216,9 @@ def test_benchmark_candidate_flag_errors_are_one_line(flag, message, capsys):
 def test_presets_write_out_the_default_and_the_one_before_it():
     """benchmarks/grasp_sim.py's presets name every field they measured: firm_pyramidal_lean is
     GraspConfig(), stiff_elliptic_nostuds_ls2 the elliptic (8 ms, 1) physics it replaced."""
-    from benchmarks.grasp_sim import PRESETS
-
     default = gm.GraspConfig()
-    assert dataclasses.replace(default, **PRESETS["firm_pyramidal_lean"]) == default
-    before = gm.build_models(dataclasses.replace(default, **PRESETS["stiff_elliptic_nostuds_ls2"])).sim
+    assert _preset("firm_pyramidal_lean") == default
+    before = gm.build_models(_preset("stiff_elliptic_nostuds_ls2")).sim
     now = gm.build_models(default).sim
     assert before.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     assert now.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL

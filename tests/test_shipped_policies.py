@@ -39,13 +39,11 @@ def test_shipped_policy_top_samples_succeed(name):
     assert np.all(np.isfinite(np.asarray(log_p)))
     f = np.asarray(jax.jit(_surrogate_of(built).apply)(state.sur_params, x))
     top = np.argsort(-f, kind="stable")[:10]
-    x_top = np.asarray(x)[top]
-    x7 = np.asarray(expand_grasp3(x_top)) if name == "grasp3" else x_top
-    _, success, _ = reference_rollout(x7)
-    assert np.mean(success) >= MIN_TOP10[name], f"{name}: top-10 by surrogate succeeded {np.mean(success):.2f}"
-    x_all = np.asarray(expand_grasp3(x)) if name == "grasp3" else np.asarray(x)
-    _, success_all, _ = reference_rollout(x_all)
-    assert np.mean(success_all) >= MIN_POLICY[name], f"{name}: policy samples succeeded {np.mean(success_all):.2f}"
+    x7 = np.asarray(expand_grasp3(x)) if name == "grasp3" else np.asarray(x)
+    _, success, _ = reference_rollout(x7)  # every attempt on its own: the top-10's are a subset
+    top10 = np.mean(success[top])
+    assert top10 >= MIN_TOP10[name], f"{name}: top-10 by surrogate succeeded {top10:.2f}"
+    assert np.mean(success) >= MIN_POLICY[name], f"{name}: policy samples succeeded {np.mean(success):.2f}"
 
 
 # Samples (4096 drawn with key 0, the first 256 kept) with their log-densities, and the
@@ -57,9 +55,9 @@ def test_shipped_policy_top_samples_succeed(name):
 # float32 round-off (they did bitwise on the CPU that recorded them).
 # The log-densities sum eight layers' log-determinants in float32: at the box points a float64
 # evaluation of the same parameters differs from the float32 one by up to 7.6e-4 (the grasp7
-# policy shipped before this one; 3.7e-4 grasp3), and float32 on another x86 CPU (its vectorised exp / log) differs from the recorded
-# values by up to 3.0e-4, so log-densities are compared to 1e-3, far below what a changed
-# parameter or layer order moves (order 1).
+# policy shipped before this one; 3.7e-4 grasp3), and float32 on another x86 CPU (its
+# vectorised exp / log) differs from the recorded values by up to 3.0e-4, so log-densities are
+# compared to 1e-3, far below what a changed parameter or layer order moves (order 1).
 # The samples themselves: float32 on an H200 (jax 0.11) differs from the recorded CPU samples by
 # up to 3.6e-5 (the grasp7 policy shipped before), so they are compared to 2e-4.
 REFERENCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "shipped_policy_samples.npz")
