@@ -63,6 +63,11 @@ __all__ = [
 #: the host threads behind ``jax.pure_callback`` (envs/grasp_host.py, the CPU path).
 GRASP_BACKENDS = ("mjx", "mujoco")
 
+#: How a vmapped MJX rollout (seeds or hyperparameters of a sweep) batches its attempts:
+#: "merged" into one flat batch of S*N attempts (``merge_vmap_axes``) or "nested" (JAX's
+#: batching of every simulator operation, ``GraspRollout.nested``).
+GRASP_VMAP_RULES = ("merged", "nested")
+
 
 def expand_grasp3(x3: jax.Array, config: GraspConfig = GraspConfig()) -> jax.Array:
     """grasp3 -> grasp7 actions: (N, 3) (px, py, yaw) -> (N, 7) with pz = config.grasp3_pz,
@@ -114,6 +119,15 @@ class GraspRollout:
     @property
     def _jit(self):
         return self._merged_jit if self.merge_vmap else self._nested_jit
+
+    @property
+    def nested(self) -> Callable:
+        """The jitted batch without the merged vmap rule: under ``jax.vmap`` JAX batches every
+        simulator operation (what ``vmap="nested"`` of the grasp targets calls).  The same
+        outcomes as the merged call; the faster of the two on an H200 for 4 seeds x 2,000
+        attempts, 0.131 against 0.154 s per training epoch (BENCHMARKS.md, "Physics
+        yardsticks and speed of every preset")."""
+        return self._nested_jit
 
     @property
     def num_traces(self) -> int:
@@ -318,6 +332,7 @@ def _target_config(name: str, config: GraspConfig | None, kwargs: dict) -> Grasp
     unknown = sorted(set(kwargs) - set(fields))
     if unknown:
         raise ValueError(f"target {name!r} takes no argument(s) {unknown}; accepted: config, backend, "
+                         f"{'vmap, ' if name != 'grasp7_pose' else ''}"
                          f"{', '.join(fields)}")
     if config is None:
         return GraspConfig(**kwargs)
@@ -338,6 +353,18 @@ def _backend_rollout(config: GraspConfig, backend: str, pose: bool):
     raise ValueError(f"unknown grasp backend {backend!r}; valid: {', '.join(GRASP_BACKENDS)}")
 
 
+def _vmap_rule(rollout, backend: str, vmap: str):
+    """The rollout's call for ``vmap`` (GRASP_VMAP_RULES); "nested" needs the MJX backend."""
+    if vmap not in GRASP_VMAP_RULES:
+        raise ValueError(f"unknown grasp vmap rule {vmap!r}; valid: {', '.join(GRASP_VMAP_RULES)}")
+    if vmap == "merged":
+        return rollout
+    if backend != "mjx":
+        raise ValueError(f"vmap='nested' needs backend='mjx' (the plain-MuJoCo backend always merges), "
+                         f"got backend={backend!r}")
+    return rollout.nested
+
+
 def _outcome_metrics(r, success, info, yaw) -> dict:
     """The grasp targets' evaluate dict; ``yaw`` is the grasp's yaw on the brick."""
     yaw = jnp.clip(jnp.nan_to_num(yaw), -math.pi, math.pi)
@@ -352,7 +379,7 @@ def _outcome_metrics(r, success, info, yaw) -> dict:
 
 
 def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: str = "mjx",
-                      **kwargs):
+                      vmap: str = "merged", **kwargs):
     """The ``grasp7`` / ``grasp3`` targets of the registry (envs/__init__.py).
 
     Args:
@@ -361,6 +388,8 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: 
       backend: "mjx" (default: the MJX rollout, one XLA program, the GPU path) or "mujoco"
         (plain MuJoCo on all host threads through ``jax.pure_callback``,
         ``envs/grasp_host.py``; about 12x faster than MJX on a CPU machine).
+      vmap: with MJX, how a vmapped reward batches its attempts: "merged" (default: one flat
+        batch) or "nested" (``GraspRollout.nested``); the outcomes are the same.
     Returns:
       envs.targets.Target with reward r(x) (N,) float32 and evaluate(key, x, log_prob_fn,
       alpha) -> success_rate, mean_reward, mean_lift, start_penetration_rate, nonfinite_rate,
@@ -372,7 +401,7 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: 
     if name not in ("grasp7", "grasp3"):
         raise ValueError(f"unknown grasp target {name!r}; valid: grasp7, grasp3")
     config = _target_config(name, config, kwargs)
-    rollout = _backend_rollout(config, backend, pose=False)
+    rollout = _vmap_rule(_backend_rollout(config, backend, pose=False), backend, vmap)
     if name == "grasp7":
         dim, low, high = 7, GRASP7_LOW, GRASP7_HIGH
         to7 = lambda x: x  # noqa: E731

@@ -84,6 +84,8 @@ def load_run(workdir: str, simulator: str | None = None):
                 raise configs.ConfigError(
                     f"--simulator must be {' or '.join(GRASP_BACKENDS)}, got {simulator!r}")
             kwargs = {**dict(cfg.target_kwargs), "backend": simulator}
+            if simulator != "mjx":
+                kwargs.pop("vmap", None)  # how MJX batches under vmap; plain MuJoCo always merges
             cfg = configs.from_dict({**cfg.to_dict(), "target_kwargs": kwargs})
         built = configs.build(cfg)
         abstract = jax.eval_shape(built.trainer.init, jax.random.key(cfg.seed), built.hyper)

@@ -170,6 +170,21 @@ def test_vmapped_rollout_is_one_flat_batch(rollout):
     assert out[0].shape == (2, 4) and out[2]["brick_pos"].shape == (2, 4, 3)
 
 
+def test_nested_vmap_rule_batches_the_simulator_and_keeps_the_outcomes(rollout, hand_cases):
+    """``vmap="nested"`` leaves the seeds' axis to JAX's batching of every simulator operation
+    (one call of the (2, 4, 7) batch, not the flat (8, 7) one) with the merged rule's rewards."""
+    x = jnp.asarray(CASES).reshape(2, 4, 7)
+    target = grasp.make_grasp_target("grasp7", vmap="nested")
+    assert target.info["rollout"] is rollout.nested
+    program = jax.make_jaxpr(jax.vmap(target.reward))(x)
+    assert jit_call_input_shapes(program, "batch") == [((2, 4, 7),)]
+    np.testing.assert_array_equal(np.asarray(jax.jit(jax.vmap(target.reward))(x)).ravel(), hand_cases[0])
+    with pytest.raises(ValueError, match="unknown grasp vmap rule 'flat'"):
+        grasp.make_grasp_target("grasp7", vmap="flat")
+    with pytest.raises(ValueError, match="needs backend='mjx'"):
+        grasp.make_grasp_target("grasp3", backend="mujoco", vmap="nested")
+
+
 def test_bad_shapes_raise(rollout):
     with pytest.raises(ValueError, match="shape"):
         rollout(jnp.zeros((BATCH, 6)))
