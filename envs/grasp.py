@@ -55,8 +55,10 @@ __all__ = [
     "make_grasp_target",
     "make_grasp_pose_target",
     "make_pose_rollout",
+    "start_classes",
     "GraspPoseRollout",
     "GRASP_BACKENDS",
+    "GRASP_VMAP_RULES",
 ]
 
 #: Simulators of the grasp targets: MJX (one XLA program, the GPU path) or plain MuJoCo on
@@ -363,6 +365,29 @@ def _vmap_rule(rollout, backend: str, vmap: str):
         raise ValueError(f"vmap='nested' needs backend='mjx' (the plain-MuJoCo backend always merges), "
                          f"got backend={backend!r}")
     return rollout.nested
+
+
+def start_classes(x, config: GraspConfig = GraspConfig()) -> dict[str, np.ndarray]:
+    """Where grasp7 actions x (N, 7) start, without simulating (numpy, float64).
+
+    Returns (N,) bool arrays: ``floor`` / ``brick``: a hand geom deeper than
+    ``config.penetration_tol`` in the floor / the brick at the start pose (the rollout's start
+    test, on the closed-form box distances of ``grasp_geometry.check_distances``; both together
+    are ``info["start_penetration"]``); ``fingers_up``: cos(roll) cos(pitch) < 0, the fingers'
+    axis R (0, 0, -1) pointing above the horizon (a hand flipped over, which no grasp of the
+    resting brick uses).  Non-finite actions are guarded as in the rollout.
+    """
+    x = np.asarray(x, np.float64)
+    if x.ndim != 2 or x.shape[1] != 7:
+        raise ValueError(f"actions must have shape (N, 7), got {x.shape}")
+    models = gm.build_models(config)
+    x_safe, _ = gm.sanitize_actions(x, GRASP7_LOW, GRASP7_HIGH, xp=np)
+    pose, _ = gm.mount_pose(x_safe, xp=np)
+    qpos0 = gm.start_qpos(pose, np.asarray(models.brick_qpos, np.float64), xp=np)
+    dist0 = gg.check_distances(qpos0, gg.scene_geometry(models.sim), xp=np)  # (N, hand 3, obstacle 3)
+    deep = dist0 < -config.penetration_tol
+    return {"floor": np.any(deep[:, :, 2], axis=1), "brick": np.any(deep[:, :, :2], axis=(1, 2)),
+            "fingers_up": np.cos(x_safe[:, 3]) * np.cos(x_safe[:, 4]) < 0}
 
 
 def _outcome_metrics(r, success, info, yaw) -> dict:

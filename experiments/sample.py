@@ -17,6 +17,10 @@ Writes ``--out`` (default ``<workdir>/samples.npz``) with
   of the last epoch, so it is in the units of r);
 * with ``--reevaluate``: ``reward`` (N,) the true r(x) and, where the target has one,
   ``success`` (N,) (planar: ‖tip − goal‖ < 0.3; grasps: the simulator's verdict);
+* grasps, with ``--reevaluate``: ``num_yaw_modes`` and the start poses' classes
+  ``start_floor``, ``start_brick`` (N,) (in penetration with the floor / the brick: such an
+  attempt fails the start test) and ``start_fingers_up`` (N,) (the hand flipped over), from
+  ``envs.grasp.start_classes``;
 
 and beside it ``samples.png`` (the figure of the target, e.g. grasp3's 20 yaw slices).
 
@@ -297,6 +301,14 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
             yaw = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))[:, 5]
             arrays["num_yaw_modes"] = np.int32(count_yaw_modes(jnp.asarray(yaw), jnp.asarray(arrays["success"])))
             log(f"distinct yaw modes among successes: {int(arrays['num_yaw_modes'])}")
+            from envs.grasp import start_classes
+
+            x7 = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))
+            start = start_classes(x7, target.info["config"])
+            arrays.update({f"start_{k}": v for k, v in start.items()})
+            log(f"start poses: {np.mean(start['floor'] | start['brick']):.3f} in penetration (floor "
+                f"{start['floor'].mean():.3f}, brick {start['brick'].mean():.3f}); fingers pointing up "
+                f"{start['fingers_up'].mean():.3f}")
 
     if top_k:
         by_sur = np.argsort(-arrays["surrogate"], kind="stable")[:top_k]

@@ -331,3 +331,19 @@ def test_damping_is_explicit_by_default():
     assert gm.build_models(grasp.GraspConfig()).sim.opt.disableflags & flag
     implicit = gm.build_models(grasp.GraspConfig(implicit_damping=True)).sim
     assert not implicit.opt.disableflags & flag
+
+
+def test_start_classes_name_the_start_test_of_the_rollout(hand_cases):
+    """start_classes (numpy, no simulation) splits the rollout's start test into floor and brick
+    and flags flipped hands: case 4 has a finger in the brick, case 7 the fingertips in the floor."""
+    classes = grasp.start_classes(CASES)
+    np.testing.assert_array_equal(classes["floor"] | classes["brick"], hand_cases[2]["start_penetration"])
+    assert classes["brick"][4] and not classes["floor"][4]
+    assert classes["floor"][7] and not classes["brick"][7]
+    flipped = CASES.copy()
+    flipped[:, 3] = PI  # roll pi: fingers up, the palm above them in the floor
+    up = grasp.start_classes(flipped)
+    assert up["fingers_up"][[0, 1, 5]].all() and not classes["fingers_up"][~np.isnan(CASES).any(1)].any()
+    assert up["floor"][0]
+    with pytest.raises(ValueError, match="shape"):
+        grasp.start_classes(CASES[:, :6])
