@@ -51,6 +51,7 @@ __all__ = [
     "render_attempt",
     "expand_grasp3",
     "count_yaw_modes",
+    "yaw_mode_bins",
     "near_brick_actions",
     "make_grasp_target",
     "make_grasp_pose_target",
@@ -326,6 +327,32 @@ def count_yaw_modes(yaw: jax.Array, mask: jax.Array, num_bins: int = 36,
     starts = occupied & ~jnp.roll(occupied, 1)
     runs = jnp.sum(starts.astype(jnp.int32))
     return jnp.where(jnp.all(occupied), 1, runs).astype(jnp.int32)
+
+
+def yaw_mode_bins(yaw, mask, num_bins: int = 36, min_share: float = 0.02):
+    """The bins behind ``count_yaw_modes`` (numpy), for figures: (counts (num_bins,) of the masked
+    yaws mod 2 pi, mode (num_bins,) int: the mode index of an occupied bin, numbered from bin 0
+    on, or -1).  The number of modes is ``mode.max() + 1``, as ``count_yaw_modes`` counts them."""
+    yaw = np.asarray(yaw, np.float64)
+    mask = np.asarray(mask, bool)
+    frac = np.mod(yaw, 2 * math.pi) / (2 * math.pi)
+    idx = np.clip((frac * num_bins).astype(np.int64), 0, num_bins - 1)
+    counts = np.bincount(idx[mask], minlength=num_bins).astype(np.float64)
+    occupied = (counts >= max(min_share * counts.sum(), 1.0)) & (counts > 0)
+    mode = np.full(num_bins, -1, np.int64)
+    if occupied.all():
+        return counts, np.zeros(num_bins, np.int64)
+    if not occupied.any():
+        return counts, mode
+    first = int(np.argmin(occupied))  # an empty bin: runs start after it, none wraps past it
+    k = -1
+    for j in range(first, first + num_bins):
+        b = j % num_bins
+        if occupied[b]:
+            if not occupied[(b - 1) % num_bins]:
+                k += 1
+            mode[b] = k
+    return counts, mode
 
 
 def _target_config(name: str, config: GraspConfig | None, kwargs: dict) -> GraspConfig:

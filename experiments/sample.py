@@ -22,7 +22,8 @@ Writes ``--out`` (default ``<workdir>/samples.npz``) with
   attempt fails the start test) and ``start_fingers_up`` (N,) (the hand flipped over), from
   ``envs.grasp.start_classes``;
 
-and beside it ``samples.png`` (the figure of the target, e.g. grasp3's 20 yaw slices).
+and beside it ``samples.png`` (the figure of the target, e.g. grasp3's 20 yaw slices) and, for
+grasps with ``--reevaluate``, ``yaw_modes.png`` (the successes' yaw, one colour per mode).
 
 A run on a contextual target (gmm_rot) samples p(x | c) at ``--context`` (required
 there: c's C numbers, comma-separated, e.g. the angle of gmm_rot); everything after the
@@ -301,6 +302,14 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
             yaw = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))[:, 5]
             arrays["num_yaw_modes"] = np.int32(count_yaw_modes(jnp.asarray(yaw), jnp.asarray(arrays["success"])))
             log(f"distinct yaw modes among successes: {int(arrays['num_yaw_modes'])}")
+            from envs.grasp import yaw_mode_bins
+
+            counts, mode = yaw_mode_bins(yaw, arrays["success"])
+            all_counts, _ = yaw_mode_bins(yaw, np.ones_like(arrays["success"]))
+            plotting.plot_yaw_modes(counts, mode, os.path.join(out_dir, "yaw_modes.png"), all_counts=all_counts,
+                                    title=f"{os.path.basename(os.path.normpath(workdir))}: yaw of the "
+                                          f"{int(arrays['success'].sum())} successes of {num_samples} samples, "
+                                          f"{int(arrays['num_yaw_modes'])} mode(s)")
             from envs.grasp import start_classes
 
             x7 = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))

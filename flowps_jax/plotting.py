@@ -36,6 +36,7 @@ __all__ = [
     "planar_joint_positions",
     "plot_planar_postures",
     "plot_yaw_slices",
+    "plot_yaw_modes",
     "plot_marginals",
     "plot_training_curves",
     "plot_image_grid",
@@ -218,6 +219,40 @@ def plot_yaw_slices(x, low, high, path, *, num_slices: int = 20, bins: int = 30,
     fig.supylabel("$p_y$ (m)")
     if suptitle:
         fig.suptitle(suptitle)
+    return _save(fig, path)
+
+
+def plot_yaw_modes(counts, mode, path, *, all_counts=None, min_share: float = 0.02,
+                   title: str | None = None) -> str:
+    """Circular histogram of the successes' yaw (mod 2π), each mode in its own colour.
+
+    counts (B,) successes per bin and mode (B,) their mode index or -1 (``envs.grasp.yaw_mode_bins``);
+    ``all_counts`` (B,) every sample per bin, drawn behind in grey; the dashed circle is the
+    ``min_share`` of the successes a bin needs to count.
+    """
+    counts = np.asarray(counts, np.float64)
+    mode = np.asarray(mode)
+    num_bins = counts.shape[0]
+    width = 2 * np.pi / num_bins
+    centres = (np.arange(num_bins) + 0.5) * width
+    fig = Figure(figsize=(5.0, 5.2), dpi=100, layout="constrained")
+    ax = fig.add_subplot(projection="polar")
+    total = max(counts.sum(), 1.0)
+    if all_counts is not None:
+        all_share = np.asarray(all_counts, np.float64) / max(np.sum(all_counts), 1.0)
+        ax.bar(centres, all_share, width=width, color="0.85", edgecolor="none", label="all samples")
+    palette = matplotlib.colormaps["tab10"]
+    colours = [palette(int(k) % 10) if k >= 0 else "0.55" for k in mode]
+    ax.bar(centres, counts / total, width=width, color=colours, edgecolor="white", linewidth=0.5,
+           label="successes")
+    theta = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(theta, np.full_like(theta, max(min_share, 1.0 / total)), "k--", linewidth=0.8)
+    ax.set_xticks(np.arange(8) * np.pi / 4)
+    ax.set_xticklabels(["0", "π/4", "π/2", "3π/4", "π", "5π/4", "3π/2", "7π/4"])
+    ax.tick_params(labelsize=7)
+    num_modes = int(mode.max()) + 1 if mode.size else 0
+    ax.set_title(title or f"yaw of the successes: {num_modes} mode(s)", fontsize=9)
+    ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.12), fontsize=7, frameon=False)
     return _save(fig, path)
 
 

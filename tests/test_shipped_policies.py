@@ -89,6 +89,9 @@ def test_sample_script_reevaluates_a_shipped_policy_in_plain_mujoco(tmp_path):
     assert out.exists() and (tmp_path / "ranking.md").exists() and (tmp_path / "samples.png").exists()
     assert arrays["success"].shape == (200,) and arrays["success"].mean() >= 0.5
     assert int(arrays["num_yaw_modes"]) >= 2
+    assert (tmp_path / "yaw_modes.png").exists()
+    start = arrays["start_floor"] | arrays["start_brick"]
+    assert start.shape == (200,) and not (start & arrays["success"]).any()  # a start in penetration never succeeds
     assert arrays["top_surrogate_retry_success"].shape == (5,)
     assert arrays["top_surrogate_retry_success"].mean() >= 0.8
 
