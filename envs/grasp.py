@@ -311,6 +311,19 @@ def render_attempt(x7, config: GraspConfig = GraspConfig(), path_prefix: str = "
     return _render(x7, config, path_prefix, **kwargs)
 
 
+def _occupied_yaw_bins(yaw, mask, num_bins: int, min_share: float, xp):
+    """(counts, occupied) of ``count_yaw_modes``' circular bins, with numpy or jax.numpy: the
+    masked yaws (mod 2 pi) per bin, and whether a bin holds at least ``min_share`` of them (and
+    at least one)."""
+    frac = xp.mod(yaw, 2 * math.pi) / (2 * math.pi)
+    idx = xp.clip((frac * num_bins).astype(xp.int32), 0, num_bins - 1)
+    one_hot = (idx[:, None] == xp.arange(num_bins)[None, :]) & mask[:, None]
+    counts = xp.sum(one_hot.astype(xp.float32), axis=0)
+    total = xp.sum(counts)
+    occupied = (counts >= xp.maximum(min_share * total, 1.0)) & (counts > 0)
+    return counts, occupied
+
+
 def count_yaw_modes(yaw: jax.Array, mask: jax.Array, num_bins: int = 36,
                     min_share: float = 0.02) -> jax.Array:
     """Number of distinct yaw modes among the masked samples (METHOD §6: cluster on yaw mod 2pi).
@@ -319,11 +332,7 @@ def count_yaw_modes(yaw: jax.Array, mask: jax.Array, num_bins: int = 36,
     when it holds at least ``min_share`` of the masked samples (and at least one); a mode is a
     maximal circular run of occupied bins.  Returns an int32 scalar (0 when nothing is masked).
     """
-    frac = jnp.mod(yaw, 2 * math.pi) / (2 * math.pi)
-    idx = jnp.clip((frac * num_bins).astype(jnp.int32), 0, num_bins - 1)
-    counts = jnp.zeros(num_bins, jnp.float32).at[idx].add(mask.astype(jnp.float32))
-    total = jnp.sum(counts)
-    occupied = (counts >= jnp.maximum(min_share * total, 1.0)) & (counts > 0)
+    _, occupied = _occupied_yaw_bins(yaw, mask.astype(bool), num_bins, min_share, jnp)
     starts = occupied & ~jnp.roll(occupied, 1)
     runs = jnp.sum(starts.astype(jnp.int32))
     return jnp.where(jnp.all(occupied), 1, runs).astype(jnp.int32)
@@ -333,12 +342,8 @@ def yaw_mode_bins(yaw, mask, num_bins: int = 36, min_share: float = 0.02):
     """The bins behind ``count_yaw_modes`` (numpy), for figures: (counts (num_bins,) of the masked
     yaws mod 2 pi, mode (num_bins,) int: the mode index of an occupied bin, numbered from bin 0
     on, or -1).  The number of modes is ``mode.max() + 1``, as ``count_yaw_modes`` counts them."""
-    yaw = np.asarray(yaw, np.float64)
-    mask = np.asarray(mask, bool)
-    frac = np.mod(yaw, 2 * math.pi) / (2 * math.pi)
-    idx = np.clip((frac * num_bins).astype(np.int64), 0, num_bins - 1)
-    counts = np.bincount(idx[mask], minlength=num_bins).astype(np.float64)
-    occupied = (counts >= max(min_share * counts.sum(), 1.0)) & (counts > 0)
+    counts, occupied = _occupied_yaw_bins(np.asarray(yaw, np.float32), np.asarray(mask, bool), num_bins,
+                                          min_share, np)
     mode = np.full(num_bins, -1, np.int64)
     if occupied.all():
         return counts, np.zeros(num_bins, np.int64)

@@ -297,22 +297,18 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         log(f"re-evaluated {num_samples} samples: mean reward {arrays['reward'].mean():.4g}" + (
             f", success rate {arrays['success'].mean():.3f}" if "success" in arrays else ""))
         if target.name in envs.GRASP_TARGET_NAMES:
-            from envs.grasp import count_yaw_modes
+            from envs.grasp import count_yaw_modes, start_classes, yaw_mode_bins
 
-            yaw = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))[:, 5]
+            x7 = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))
+            yaw = x7[:, 5]
             arrays["num_yaw_modes"] = np.int32(count_yaw_modes(jnp.asarray(yaw), jnp.asarray(arrays["success"])))
             log(f"distinct yaw modes among successes: {int(arrays['num_yaw_modes'])}")
-            from envs.grasp import yaw_mode_bins
-
             counts, mode = yaw_mode_bins(yaw, arrays["success"])
             all_counts, _ = yaw_mode_bins(yaw, np.ones_like(arrays["success"]))
             plotting.plot_yaw_modes(counts, mode, os.path.join(out_dir, "yaw_modes.png"), all_counts=all_counts,
                                     title=f"{os.path.basename(os.path.normpath(workdir))}: yaw of the "
                                           f"{int(arrays['success'].sum())} successes of {num_samples} samples, "
                                           f"{int(arrays['num_yaw_modes'])} mode(s)")
-            from envs.grasp import start_classes
-
-            x7 = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))
             start = start_classes(x7, target.info["config"])
             arrays.update({f"start_{k}": v for k, v in start.items()})
             log(f"start poses: {np.mean(start['floor'] | start['brick']):.3f} in penetration (floor "
