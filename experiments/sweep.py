@@ -6,6 +6,8 @@
     python -m experiments.sweep --target=grasp7 --seeds=0,1,2,3 --epochs=10000 --alpha_start=1.0 \
         --decay_epochs=2000 --pretrain_steps=1000 --workdir=runs/grasp7 --stop_after_s=510   # rerun to go on
     python -m experiments.sweep --workdir=runs/grasp7 --export=2   # its seed 2 as a work directory for sample.py
+    python -m experiments.sweep --target=grasp7 ... --epochs=11000 --grid=alpha_end=0.5,0.2 \
+        --init_from=runs/grasp7 --workdir=runs/grasp7_late   # 1,000 more epochs, unchanged and at alpha 0.2
 
 Presets (experiments/configs.py, ``PRESETS``) reproduce the thesis comparisons:
 ``entropy_speed`` (Fig. 6.1), ``inner_iters`` (Fig. 6.2), ``spline_entropy_speed``
@@ -53,6 +55,16 @@ command resumes from that checkpoint; the resumed trajectory is the uninterrupte
 directory (``--export_dir``, default ``<workdir>/config_<G>``), which
 ``experiments.sample`` re-evaluates, ranks and renders (``--simulator=mujoco``) and
 train.py can continue.
+
+``--init_from=DIR`` starts a new work directory from the latest checkpoint of the sweep in
+DIR instead of a fresh initialisation (no pre-training): each configuration takes the state
+of DIR's configuration with its seed (and its values of any axis both grids sweep), keeps
+its own hyperparameters and trains on from DIR's epoch to ``--epochs``. Changes tried late
+in a long run are so compared with the unchanged run in one program on the same seeds:
+``--grid=alpha_end=0.5,0.2`` with DIR's α 0.5 keeps one configuration per seed on DIR's
+exact trajectory beside the changed one (same state, same key). Static settings may
+differ from DIR's as long as the state has the same shapes (a reward's shaping, say).
+Rerunning the same command resumes the new directory as usual.
 """
 
 from __future__ import annotations
@@ -167,13 +179,17 @@ def _check_labels(cfg: configs.RunConfig, labels) -> None:
                                       f"1..--inner_iters={cfg.inner_iters} (the static maximum)")
 
 
+# keys of a sweep record besides the RunConfig fields: the grid's labels and, for a sweep that
+# started from another one's checkpoint (--init_from), its work directory and epoch
+_RECORD_EXTRAS = ("grid", "init_from", "init_epoch")
+
+
 def _saved_record(saved):
     """A stored sweep record with RunConfig fields added since it was written at their defaults."""
     saved = dict(saved)
-    grid = saved.pop("grid", None)
+    extras = {k: saved.pop(k) for k in _RECORD_EXTRAS if k in saved}
     out = configs.saved_identity(saved)
-    if grid is not None:
-        out["grid"] = grid
+    out.update(extras)
     return out
 
 
@@ -182,28 +198,77 @@ def _stacked_abstract(trainer, keys, hypers):
     return jax.eval_shape(jax.vmap(trainer.init), keys, hypers)
 
 
-def _open_sweep(workdir, record, runner, keys, hypers, n, keep):
-    """Returns (checkpointer, padded and placed states, epoch): resumed from the latest checkpoint, or fresh.
+def _states_from(source, epochs, labels, runner, hypers, n):
+    """(unpadded states, epoch): every configuration of ``labels`` from the latest checkpoint in ``source``.
+
+    Configuration g takes the whole state (flow, surrogate, buffer, optimiser states, key,
+    epoch and counters) of the one configuration of the sweep in ``source`` whose label
+    agrees with ``labels[g]`` on every key both have (the seed, and any axis both sweep),
+    and this sweep's hyperparameters ``hypers[g]``: a configuration whose hyperparameters
+    equal its source's goes on exactly as the source would have. Raises CheckpointError
+    for a bad ``source`` or a state of another shape, ConfigError for a configuration with
+    no single source or ``epochs`` not beyond the source's epoch.
+    """
+    path = os.path.join(source, "sweep.json")
+    if not os.path.exists(path):
+        raise ckpt.CheckpointError(f"--init_from {source}: no sweep there (no sweep.json)")
+    with open(path) as fh:
+        src_labels = json.load(fh).get("grid") or []
+    index = []
+    for g, label in enumerate(labels):
+        match = [i for i, s in enumerate(src_labels) if all(s[k] == label[k] for k in set(s) & set(label))]
+        if len(match) != 1:
+            what = "no" if not match else f"{len(match)} (configurations {match})"
+            raise configs.ConfigError(
+                f"--init_from {source}: {what} configuration there matches configuration {g} "
+                f"({', '.join(f'{k}={v:g}' for k, v in label.items())})")
+        index.append(match[0])
+    with ckpt.Checkpointer(source, read_only=True) as reader:
+        step = reader.latest_step()
+        if step is None:
+            raise ckpt.CheckpointError(f"--init_from {source}: no checkpoint there")
+        if epochs <= step:
+            raise configs.ConfigError(f"--epochs={epochs} must exceed the epoch {step} of --init_from {source}")
+        m = len(src_labels)
+        keys = jax.vmap(jax.random.key)(jnp.arange(m, dtype=jnp.uint32))
+        one = sweep_lib.take(runner.unpad(hypers, 1), 0)
+        abstract = _stacked_abstract(runner.trainer, keys, sweep_lib.stack_trees([one] * m))
+        states, _ = reader.restore(abstract, step)
+    states = sweep_lib.take(states, np.asarray(index))
+    return states.replace(hyper=jax.device_get(runner.unpad(hypers, n))), step
+
+
+def _open_sweep(workdir, record, runner, keys, hypers, n, keep, init_from=None, epochs=None):
+    """Returns (checkpointer, padded and placed states, epoch): resumed from the latest checkpoint, or fresh
+    (or, with ``init_from``, from the latest checkpoint of that sweep; see ``_states_from``).
 
     Checkpoints hold the n configurations without the padding; ``keys``, ``hypers`` are padded.
+    ``record`` gains the ``init_epoch`` of a fresh ``init_from`` start.
     """
     path = os.path.join(workdir, "sweep.json")
+    where = f"work directory {workdir}"
+    ignore = (*configs.RUN_CONTROL, "init_epoch")
     if os.path.exists(path):
         with open(path) as fh:
-            ckpt.check_config(_saved_record(json.load(fh)), record, ignore=configs.RUN_CONTROL,
-                              where=f"work directory {workdir}")
+            ckpt.check_config(_saved_record(json.load(fh)), record, ignore=ignore, where=where)
     step = ckpt.latest_step(workdir) if os.path.isdir(workdir) else None
     if step is not None:
         abstract = _stacked_abstract(runner.trainer, *runner.unpad((keys, hypers), n))
         with ckpt.Checkpointer(workdir, read_only=True) as reader:
-            ckpt.check_config(_saved_record(reader.restore_config(step)), record, ignore=configs.RUN_CONTROL,
-                              where=f"work directory {workdir}")
+            ckpt.check_config(_saved_record(reader.restore_config(step)), record, ignore=ignore, where=where)
             states, _ = reader.restore(abstract, step)
         states, _ = sweep_lib.pad_to_multiple(states, runner.num_devices)
         return ckpt.Checkpointer(workdir, max_to_keep=keep), runner.place(states), step
+    if init_from is not None:
+        states, start = _states_from(init_from, epochs, record["grid"], runner, hypers, n)
+        record["init_epoch"] = start
+        states, _ = sweep_lib.pad_to_multiple(states, runner.num_devices)
+        states = runner.place(states)
+    else:
+        states, start = runner.init(keys, hypers), 0
     os.makedirs(workdir, exist_ok=True)
     write_json(path, record)
-    return ckpt.Checkpointer(workdir, max_to_keep=keep), runner.init(keys, hypers), 0
+    return ckpt.Checkpointer(workdir, max_to_keep=keep), states, start
 
 
 class _Budget:
@@ -248,7 +313,7 @@ def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
           axes: Mapping[str, Sequence[float]] | None = None, zipped: Sequence[Mapping[str, float]] | None = None,
           devices: Sequence[jax.Device] | None = None, figures: bool = True, progress: bool = True,
           top_k: int = 25, retries: int = 10, retry_noise: float = 0.01, deadline: float | None = None,
-          log: Callable[[str], None] = print, return_states: bool = False):
+          init_from: str | None = None, log: Callable[[str], None] = print, return_states: bool = False):
     """Trains the grid seeds x axes (x zipped) over ``cfg`` and returns one row per configuration.
 
     Each row holds the configuration's label (seed and swept values) and its final
@@ -256,6 +321,10 @@ def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
     re-tried top-k by surrogate; see the module docstring). ``deadline`` (a
     ``time.monotonic()`` value) stops the run at a chunk boundary with a checkpoint
     before it; the result is then None (the run is not finished; rerun to resume). With
+    ``init_from`` (another sweep's work directory) a fresh ``workdir`` starts from that sweep's
+    latest checkpoint instead of a new initialisation (``_states_from``: each configuration
+    takes the state of the source configuration with its seed, keeps its own
+    hyperparameters, and trains on from the source's epoch to ``cfg.epochs``). With
     ``return_states`` the result is (rows or None, stacked states without the padding).
     Raises ConfigError for a bad grid or configuration and ConfigMismatchError /
     CheckpointError for a bad work directory.
@@ -279,13 +348,21 @@ def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
     _check_labels(cfg, grid.labels)
     keys, hypers, n = runner.prepare(grid.keys(), grid.hypers)
     record = dict(cfg.to_dict(), grid=[dict(l) for l in grid.labels])
-    manager, states, start = _open_sweep(workdir, record, runner, keys, hypers, n, cfg.keep_checkpoints)
+    if init_from is not None:
+        record["init_from"] = os.path.normpath(init_from)
+        if os.path.normpath(os.path.abspath(init_from)) == os.path.normpath(os.path.abspath(workdir)):
+            raise configs.ConfigError(f"--init_from {init_from} is the work directory itself (rerun without "
+                                      "--init_from to resume it)")
+    manager, states, start = _open_sweep(workdir, record, runner, keys, hypers, n, cfg.keep_checkpoints,
+                                         init_from=init_from, epochs=cfg.epochs)
     jsonl = os.path.join(workdir, "metrics.jsonl")
     records = [r for r in read_jsonl(jsonl) if r.get("epoch", 0) <= start]
     wall_before = max([r.get("wall_s", 0.0) for r in records] + [0.0])
     with open(jsonl, "w") as fh:
         fh.writelines(json.dumps(r, sort_keys=True) + "\n" for r in records)
-    if start:
+    if start and record.get("init_epoch") == start and not records:
+        log(f"sweep {workdir} starts from {init_from} at epoch {start}")
+    elif start:
         log(f"resuming sweep {workdir} from epoch {start}")
     log(f"sweep of {grid.size} configurations ({runner.num_devices} device(s), padded to "
         f"{jax.tree.leaves(hypers)[0].shape[0]})")
@@ -422,6 +499,7 @@ def export_config(workdir: str, index: int, out: str | None = None, *, log: Call
     with open(path) as fh:
         record = json.load(fh)
     labels = record.pop("grid")
+    extras = {k: record.pop(k) for k in _RECORD_EXTRAS[1:] if k in record}
     if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < len(labels):
         raise configs.ConfigError(f"--export must be a configuration index in 0..{len(labels) - 1}, got {index!r}")
     if "inner_iters" in labels[index]:
@@ -439,7 +517,7 @@ def export_config(workdir: str, index: int, out: str | None = None, *, log: Call
         step = reader.latest_step()
         if step is None:
             raise ckpt.CheckpointError(f"no checkpoint in {workdir}")
-        ckpt.check_config(_saved_record(reader.restore_config(step)), dict(cfg.to_dict(), grid=labels),
+        ckpt.check_config(_saved_record(reader.restore_config(step)), dict(cfg.to_dict(), grid=labels, **extras),
                           ignore=configs.RUN_CONTROL, where=f"work directory {workdir}")
         states, _ = reader.restore(_stacked_abstract(built.trainer, keys, hypers), step)
     label = labels[index]
@@ -503,7 +581,7 @@ def main(argv) -> int:
         deadline = None if fv.stop_after_s is None else _STARTED + fv.stop_after_s
         sweep(cfg, workdir, seeds=seeds, axes=axes, zipped=zipped, devices=devices, figures=fv.figures,
               progress=fv.progress, top_k=fv.top_k, retries=fv.retries, retry_noise=fv.retry_noise,
-              deadline=deadline)
+              deadline=deadline, init_from=fv.init_from)
     except configs.ConfigError as err:
         print(f"sweep.py: error: {err}", file=sys.stderr)
         return 2
@@ -535,6 +613,10 @@ def _define_flags() -> None:
     flags.DEFINE_integer("export", None, "write configuration G of the latest checkpoint as a train.py work "
                          "directory (for experiments.sample) and exit")
     flags.DEFINE_string("export_dir", None, "where --export writes (default <workdir>/config_<G>)")
+    flags.DEFINE_string("init_from", None, "start a new --workdir from the latest checkpoint of this sweep's work "
+                        "directory: each configuration takes the state of the one with its seed there (and its "
+                        "values of any axis both grids sweep), keeps its own hyperparameters and trains on "
+                        "from that epoch to --epochs")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ compile the same programs again: the trajectories must agree bitwise.
 """
 
 import json
+import shutil
 
 import jax
 import numpy as np
@@ -53,6 +54,7 @@ def runs(tmp_path_factory):
     first_step = ckpt.latest_step(cut)
     second, _ = sweep_script.sweep(CFG, str(cut), deadline=0.0, **KW)
     second_step = ckpt.latest_step(cut)
+    shutil.copytree(cut, root / "src")  # the run at epoch 4: a source for --init_from
     rows, resumed = sweep_script.sweep(CFG, str(cut), **KW)
     return dict(root=root, full_rows=full_rows, full=full, calls=calls, first=first, second=second,
                 steps=(first_step, second_step), rows=rows, resumed=resumed)
@@ -126,3 +128,45 @@ def test_budget_predicts_chunks_compiles_and_saves():
     assert b.should_stop(10, now=90.0)
     assert b.should_stop(4, now=70.0) and not b.should_stop(4, now=66.0)
     assert not sweep_script._Budget(None).should_stop(10, now=1e9)
+
+
+def test_init_from_goes_on_from_another_sweep_with_new_hyperparameters(runs, tmp_path):
+    src = str(runs["root"] / "src")
+    beta = configs.build(CFG).hyper.beta
+    kw = dict(KW, top_k=0)
+    # 2 seeds x (beta unchanged, beta 0): the unchanged ones must follow the uninterrupted run bitwise
+    _, late = sweep_script.sweep(CFG, str(tmp_path / "late"), axes={"beta": [float(beta), 0.0]}, init_from=src, **kw)
+    record = json.loads((tmp_path / "late" / "sweep.json").read_text())
+    assert record["init_from"] == src and record["init_epoch"] == 4
+    assert [l["seed"] for l in record["grid"]] == [0, 0, 1, 1]
+    for g, seed in ((0, 0), (2, 1)):
+        same = jax.tree.map(lambda x: x[g], late)
+        for x, y in zip(_leaves(same), _leaves(jax.tree.map(lambda x: x[seed], runs["full"]))):
+            np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(late.hyper.beta, [beta, 0.0, beta, 0.0])
+    np.testing.assert_array_equal(late.epoch, [8] * 4)
+    np.testing.assert_array_equal(late.num_evaluations, [8 * 16] * 4)  # the source's counters go on
+    changed = [not np.array_equal(x[0], x[1]) for x in jax.tree.leaves(late.flow_params)]
+    assert any(changed)  # beta 0 took another path from the same state and key
+    metrics = read_jsonl(str(tmp_path / "late" / "metrics.jsonl"))
+    assert min(r["epoch"] for r in metrics) == 6  # the first chunk after the source's epoch 4
+    # the new directory holds a sweep of its own: export works on it
+    out = sweep_script.export_config(str(tmp_path / "late"), 1, str(tmp_path / "one"), log=lambda s: None)
+    cfg, _, state = sample_mod.load_run(out)
+    assert cfg.beta == 0.0 and int(state.epoch) == 8
+
+
+def test_init_from_refuses_bad_sources_and_writes_nothing(runs, tmp_path):
+    src = str(runs["root"] / "src")
+    kw = dict(KW, top_k=0)
+    with pytest.raises(configs.ConfigError, match=r"--epochs=4 must exceed the epoch 4 of --init_from"):
+        sweep_script.sweep(CFG.replace(epochs=4), str(tmp_path / "a"), init_from=src, **kw)
+    with pytest.raises(configs.ConfigError, match=r"no configuration there matches configuration 1 \(seed=5\)"):
+        sweep_script.sweep(CFG, str(tmp_path / "b"), init_from=src, **dict(kw, seeds=[0, 5]))
+    with pytest.raises(ckpt.CheckpointError, match="no sweep there"):
+        sweep_script.sweep(CFG, str(tmp_path / "c"), init_from=str(tmp_path), **kw)
+    with pytest.raises(configs.ConfigError, match="is the work directory itself"):
+        sweep_script.sweep(CFG, src, init_from=src, **kw)
+    for name in "abc":
+        assert not (tmp_path / name).exists()
+    assert ckpt.latest_step(src) == 4
