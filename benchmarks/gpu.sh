@@ -16,6 +16,8 @@
 #                                                    #   unscale (benchmarks/grasp_ceiling.md)
 #   bash benchmarks/gpu.sh long7 SECONDS             # grasp7 at the thesis budget, 4 seeds in one program, models/grasp7's
 #                                                    #   loss; resumes from gpu_runs/long7, returned as $OUT/long7.tar
+#   bash benchmarks/gpu.sh late7 SECONDS             # long7 from its latest checkpoint on to 11,000 epochs, unchanged
+#                                                    #   and at alpha 0.2 (LATE7_GRID) in one program; gpu_runs/late7
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
 #   bash benchmarks/gpu.sh physics SECONDS           # grasp_physics yardsticks with MJX agreement and speed
 #                                                    #   (PHYS_PRESETS, default: default,stiff_elliptic_nostuds_ls2,firm_pads_mu15)
@@ -38,7 +40,7 @@ set -u
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 export PYTHONUNBUFFERED=1
-usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
+usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
 [ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
 phase=$1; shift
 
@@ -55,7 +57,7 @@ fi
 needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
 case $phase in
   tests|quick) ;;
-  train7|train3|screen7|long7|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
+  train7|train3|screen7|long7|late7|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
   *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
 esac
 
@@ -154,6 +156,20 @@ case $phase in
       --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/long7.log" | tail -n 16
     echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
     tar -cf "$out/long7.tar" -C gpu_runs long7
+    ;;
+  late7)
+    # long7's program from its latest checkpoint (gpu_runs/long7, carried) to LATE7_EPOCHS (11,000) with the grid
+    # LATE7_GRID (alpha_end=0.5,0.2): per seed the unchanged run and the changed ones in one program, same state and
+    # keys (sweep.py --init_from); resumable like long7; the work directory comes back as $OUT/late7.tar
+    mkdir -p gpu_runs
+    timeout "$1" python3 -m experiments.sweep --target=grasp7 --target_kwargs=vmap=nested,success_low=0.0001,reward_l=0.009,reward_v=0.000025 \
+      --seeds=${L7_SEEDS:-0,1,2,3} --epochs=${LATE7_EPOCHS:-11000} --decay_epochs=2000 --alpha_start=1.0 \
+      --alpha_end=0.5 --beta=3 --flow_lr=0.0003 --unscale --pretrain_steps=1000 --chunk=50 \
+      --checkpoint_every=500 --grid="${LATE7_GRID:-alpha_end=0.5,0.2}" --init_from=gpu_runs/long7 \
+      --workdir=gpu_runs/late7 --stop_after_s=$(($1 - ${L7_MARGIN:-20})) --noprogress \
+      --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/late7.log" | tail -n 16
+    echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
+    tar -cf "$out/late7.tar" -C gpu_runs late7
     ;;
   sim)
     timeout "$1" python3 benchmarks/grasp_sim.py --presets=${SIM_PRESETS:-default,it4_ls4,lean,tf32} \
