@@ -133,19 +133,18 @@ def test_budget_predicts_chunks_compiles_and_saves():
 def test_init_from_goes_on_from_another_sweep_with_new_hyperparameters(runs, tmp_path):
     src = str(runs["root"] / "src")
     beta = configs.build(CFG).hyper.beta
-    kw = dict(KW, top_k=0)
-    # 2 seeds x (beta unchanged, beta 0): the unchanged ones must follow the uninterrupted run bitwise
+    kw = dict(KW, top_k=0, seeds=[1])  # 2 configurations, as the source: its compiled chunks serve
+    # seed 1 x (beta unchanged, beta 0): the unchanged one must follow the uninterrupted run bitwise
     _, late = sweep_script.sweep(CFG, str(tmp_path / "late"), axes={"beta": [float(beta), 0.0]}, init_from=src, **kw)
     record = json.loads((tmp_path / "late" / "sweep.json").read_text())
     assert record["init_from"] == src and record["init_epoch"] == 4
-    assert [l["seed"] for l in record["grid"]] == [0, 0, 1, 1]
-    for g, seed in ((0, 0), (2, 1)):
-        same = jax.tree.map(lambda x: x[g], late)
-        for x, y in zip(_leaves(same), _leaves(jax.tree.map(lambda x: x[seed], runs["full"]))):
-            np.testing.assert_array_equal(x, y)
-    np.testing.assert_array_equal(late.hyper.beta, [beta, 0.0, beta, 0.0])
-    np.testing.assert_array_equal(late.epoch, [8] * 4)
-    np.testing.assert_array_equal(late.num_evaluations, [8 * 16] * 4)  # the source's counters go on
+    assert record["grid"] == [{"seed": 1, "beta": float(beta)}, {"seed": 1, "beta": 0.0}]
+    same = jax.tree.map(lambda x: x[0], late)
+    for x, y in zip(_leaves(same), _leaves(jax.tree.map(lambda x: x[1], runs["full"]))):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(late.hyper.beta, [beta, 0.0])
+    np.testing.assert_array_equal(late.epoch, [8, 8])
+    np.testing.assert_array_equal(late.num_evaluations, [8 * 16] * 2)  # the source's counters go on
     changed = [not np.array_equal(x[0], x[1]) for x in jax.tree.leaves(late.flow_params)]
     assert any(changed)  # beta 0 took another path from the same state and key
     metrics = read_jsonl(str(tmp_path / "late" / "metrics.jsonl"))
