@@ -17,11 +17,13 @@ from envs.custom import target_from_reward
 from envs.planar_vips import make_planar_vips
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
-__all__ = ["Target", "ContextualTarget", "TARGET_NAMES", "GRASP_TARGET_NAMES", "CONTEXTUAL_TARGET_NAMES",
+__all__ = ["Target", "ContextualTarget", "TARGET_NAMES", "GRASP_TARGET_NAMES", "GRASP7_DIM_NAMES", "CONTEXTUAL_TARGET_NAMES",
            "is_contextual", "make_target", "target_from_reward"]
 
 # The simulated grasps (envs/grasp.py): a rollout and a 7-DOF grasp map in Target.info.
 GRASP_TARGET_NAMES = ("grasp3", "grasp7")
+# grasp7's action: the TCP's position (m), its roll, pitch, yaw (rad) and the commanded finger gap (m)
+GRASP7_DIM_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gap")
 # Targets with a context: make_target returns a ContextualTarget (rewards r(x, c)).
 CONTEXTUAL_TARGET_NAMES = ("gmm_rot", "grasp7_pose")
 TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar", "planar_vips", "gmm_rot") + GRASP_TARGET_NAMES + ("grasp7_pose",)

@@ -44,6 +44,12 @@ the success rates go into the npz (``top_surrogate_*``, ``top_debiased_*``) and 
 ``ranking.md``. ``--render`` draws the attempts of both top-K lists
 (``envs.grasp.render_attempt``: placed, closed, lifted) into ``top_surrogate_attempts.png``
 and ``top_debiased_attempts.png``, one row per sample (thesis Fig. 6.11, Appendix B).
+
+``--retry_by_dim`` says which dimensions the top K by surrogate are fragile in: each is
+re-tried ``--retries`` times more per dimension d with the noise in d alone
+(``top_surrogate_retry_by_dim`` (D,), the mean success per noisy dimension); for grasps also
+how many of the failed re-tries of the all-dimensions noise start in the floor or the brick
+(``top_surrogate_failed_retries``, ``top_surrogate_failed_retries_floor``, ``..._brick``).
 """
 
 from __future__ import annotations
@@ -218,16 +224,52 @@ def importance_ranking(reward: np.ndarray, log_prob: np.ndarray, seed: int = 0):
     return order, counts, float(1.0 / np.sum(w ** 2))
 
 
+def retry_outcomes(success: Callable, x_top: np.ndarray, low, high, *, retries: int, noise: float,
+                   seed: int, batch: int, dim: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(trials (K, retries, D), success (K, retries)) of noisy re-tries of each row of x_top (K, D).
+
+    The noise is Gaussian with standard deviation ``noise`` x the box width per dimension
+    (only in dimension ``dim`` when given), the trials clipped to the box.
+    """
+    rng = np.random.default_rng(seed)
+    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+    k, d = x_top.shape
+    eps = rng.normal(size=(k, retries, d)).astype(np.float32) * noise * (high - low)
+    if dim is not None:
+        eps = eps * (np.arange(d) == dim).astype(np.float32)
+    trials = np.clip(x_top[:, None, :] + eps, low, high)
+    ok = _batched(success, trials.reshape(k * retries, d), batch).reshape(k, retries)
+    return trials, ok
+
+
 def retry_success(success: Callable, x_top: np.ndarray, low, high, *, retries: int, noise: float,
                   seed: int, batch: int) -> np.ndarray:
     """Share of ``retries`` noisy re-tries of each row of x_top (K, D) that succeed: (K,)."""
-    rng = np.random.default_rng(seed)
-    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
-    k = x_top.shape[0]
-    eps = rng.normal(size=(k, retries, x_top.shape[1])).astype(np.float32) * noise * (high - low)
-    trials = np.clip(x_top[:, None, :] + eps, low, high).reshape(k * retries, -1)
-    ok = _batched(success, trials, batch).reshape(k, retries)
+    _, ok = retry_outcomes(success, x_top, low, high, retries=retries, noise=noise, seed=seed, batch=batch)
     return ok.mean(axis=1)
+
+
+def _retry_by_dim(target, succ, x_top, trials, ok, *, retries, noise, seed, batch, log) -> dict:
+    """--retry_by_dim's arrays for the top K by surrogate (see the module docstring), and its log lines."""
+    d = x_top.shape[1]
+    by_dim = np.array([retry_outcomes(succ, x_top, target.low, target.high, retries=retries, noise=noise,
+                                      seed=seed + 2 + i, batch=batch, dim=i)[1].mean() for i in range(d)], np.float32)
+    names = envs.GRASP7_DIM_NAMES if target.name == "grasp7" else tuple(f"x{i}" for i in range(d))
+    log(f"retry success of the top {x_top.shape[0]} by surrogate with the noise in one dimension only: "
+        + ", ".join(f"{n} {r:.3f}" for n, r in zip(names, by_dim)) + f" (all at once: {ok.mean():.3f})")
+    out = dict(top_surrogate_retry_by_dim=by_dim, top_surrogate_failed_retries=np.int32((~ok).sum()))
+    if target.name in envs.GRASP_TARGET_NAMES:
+        from envs.grasp import start_classes
+
+        failed = trials[~ok]
+        start = start_classes(np.asarray(target.info["to_grasp7"](jnp.asarray(failed, jnp.float32))).reshape(-1, 7),
+                              target.info["config"]) if len(failed) else {"floor": np.zeros(0, bool),
+                                                                          "brick": np.zeros(0, bool)}
+        out.update(top_surrogate_failed_retries_floor=np.int32(start["floor"].sum()),
+                   top_surrogate_failed_retries_brick=np.int32(start["brick"].sum()))
+        log(f"of its {len(failed)} failed re-tries (noise in every dimension) {int(start['floor'].sum())} start in "
+            f"the floor, {int(start['brick'].sum())} in the brick")
+    return out
 
 
 def _ranking_md(rows_a, rows_b) -> str:
@@ -243,7 +285,7 @@ def _ranking_md(rows_a, rows_b) -> str:
 
 def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, reevaluate: bool = False,
            top_k: int = 0, retries: int = 10, retry_noise: float = 0.01, render: bool = False, seed: int = 0,
-           eval_batch: int = 500, simulator: str | None = None, context=None,
+           eval_batch: int = 500, simulator: str | None = None, context=None, retry_by_dim: bool = False,
            log: Callable[[str], None] = print) -> dict:
     """Samples (and re-evaluates, ranks, renders) the policy of ``workdir``; returns the npz arrays."""
     for name, v in (("num_samples", num_samples), ("retries", retries), ("eval_batch", eval_batch)):
@@ -255,6 +297,8 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         raise configs.ConfigError("--top_k needs --reevaluate (the de-biased ranking uses the true reward)")
     if render and not top_k:
         raise configs.ConfigError("--render needs --top_k")
+    if retry_by_dim and not top_k:
+        raise configs.ConfigError("--retry_by_dim needs --top_k")
     if not (np.isfinite(retry_noise) and retry_noise >= 0):
         raise configs.ConfigError(f"--retry_noise must be >= 0, got {retry_noise!r}")
     from flowps_jax import plotting  # matplotlib only once there is something to draw
@@ -324,9 +368,13 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         rows = {}
         for name, idx in (("surrogate", by_sur), ("debiased", by_deb)):
             if succ is not None:
-                rate = retry_success(succ, x_np[idx], target.low, target.high, retries=retries, noise=retry_noise,
-                                     seed=seed + 1, batch=batch)
+                trials, ok = retry_outcomes(succ, x_np[idx], target.low, target.high, retries=retries,
+                                            noise=retry_noise, seed=seed + 1, batch=batch)
+                rate = ok.mean(axis=1)
                 arrays[f"top_{name}_retry_success"] = rate.astype(np.float32)
+                if retry_by_dim and name == "surrogate":
+                    arrays.update(_retry_by_dim(target, succ, x_np[idx], trials, ok, retries=retries,
+                                                noise=retry_noise, seed=seed, batch=batch, log=log))
             else:
                 rate = np.full(top_k, np.nan)
             rows[name] = [dict(idx=int(i), surrogate=float(arrays["surrogate"][i]), reward=float(arrays["reward"][i]),
@@ -387,7 +435,7 @@ def main(argv) -> int:
             raise configs.ConfigError("--workdir is required (a run's work directory or a folder in models/)")
         sample(fv.workdir, num_samples=fv.num_samples, out=fv.out, reevaluate=fv.reevaluate, top_k=fv.top_k,
                retries=fv.retries, retry_noise=fv.retry_noise, render=fv.render, seed=fv.seed,
-               simulator=fv.simulator or None, context=fv.context)
+               simulator=fv.simulator or None, context=fv.context, retry_by_dim=fv.retry_by_dim)
     except configs.ConfigError as err:
         print(f"sample.py: error: {err}", file=sys.stderr)
         return 2
@@ -407,6 +455,8 @@ def _define_flags() -> None:
     flags.DEFINE_integer("top_k", 0, "compare the top-k by surrogate with a de-biased top-k (needs --reevaluate)")
     flags.DEFINE_integer("retries", 10, "noisy re-tries of each top sample")
     flags.DEFINE_float("retry_noise", 0.01, "re-try noise: standard deviation as a share of the box width")
+    flags.DEFINE_boolean("retry_by_dim", False, "also re-try the top-k by surrogate with the noise in one dimension "
+                         "at a time (which dimensions they are fragile in; grasps: where failed re-tries start)")
     flags.DEFINE_boolean("render", False, "render the top-k attempts by surrogate (grasp targets)")
     flags.DEFINE_integer("seed", 0, "seed of the samples")
     flags.DEFINE_string("context", None, "contextual targets (gmm_rot): the context c to sample p(x | c) at, "

@@ -198,6 +198,8 @@ def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, train_lines,
         sample_mod.sample(str(baseline), num_samples=0)
     with pytest.raises(configs.ConfigError, match="--top_k needs --reevaluate"):
         sample_mod.sample(str(baseline), num_samples=8, top_k=2)
+    with pytest.raises(configs.ConfigError, match="--retry_by_dim needs --top_k"):
+        sample_mod.sample(str(baseline), num_samples=8, reevaluate=True, retry_by_dim=True)
 
 
 def test_sample_from_a_run(baseline, tmp_path):

@@ -84,8 +84,9 @@ def test_sample_script_reevaluates_a_shipped_policy_in_plain_mujoco(tmp_path):
 
     name = SHIPPED[0]
     out = tmp_path / "s.npz"
+    lines = []
     arrays = sample(os.path.join(MODELS, name), num_samples=200, out=str(out), reevaluate=True, top_k=5,
-                    retries=2, simulator="mujoco", eval_batch=200, log=lambda _: None)
+                    retries=2, simulator="mujoco", eval_batch=200, retry_by_dim=True, log=lines.append)
     assert out.exists() and (tmp_path / "ranking.md").exists() and (tmp_path / "samples.png").exists()
     assert arrays["success"].shape == (200,) and arrays["success"].mean() >= 0.5
     assert int(arrays["num_yaw_modes"]) >= 2
@@ -94,6 +95,16 @@ def test_sample_script_reevaluates_a_shipped_policy_in_plain_mujoco(tmp_path):
     assert start.shape == (200,) and not (start & arrays["success"]).any()  # a start in penetration never succeeds
     assert arrays["top_surrogate_retry_success"].shape == (5,)
     assert arrays["top_surrogate_retry_success"].mean() >= 0.8
+    # --retry_by_dim: 5 x 2 re-tries per noisy dimension; failed re-tries counted by where they start
+    by_dim = arrays["top_surrogate_retry_by_dim"]
+    dims = 3 if name == "grasp3" else 7
+    assert by_dim.shape == (dims,) and np.all((0 <= by_dim) & (by_dim <= 1))
+    np.testing.assert_allclose(by_dim * 10, np.round(by_dim * 10), atol=1e-5)
+    failed = int(arrays["top_surrogate_failed_retries"])
+    assert failed == round(10 * (1 - arrays["top_surrogate_retry_success"].mean()))
+    assert 0 <= arrays["top_surrogate_failed_retries_floor"] <= failed
+    assert 0 <= arrays["top_surrogate_failed_retries_brick"] <= failed
+    assert any(l.startswith("retry success of the top 5 by surrogate with the noise in one dimension only") for l in lines)
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
