@@ -218,10 +218,10 @@ def _states_from(source, epochs, labels, runner, hypers, n):
     for g, label in enumerate(labels):
         match = [i for i, s in enumerate(src_labels) if all(s[k] == label[k] for k in set(s) & set(label))]
         if len(match) != 1:
-            what = "no" if not match else f"{len(match)} (configurations {match})"
-            raise configs.ConfigError(
-                f"--init_from {source}: {what} configuration there matches configuration {g} "
-                f"({', '.join(f'{k}={v:g}' for k, v in label.items())})")
+            text = ", ".join(f"{k}={v:g}" for k, v in label.items())
+            what = "no configuration there matches" if not match else f"configurations {match} there all match"
+            hint = "" if not match else "; sweep the axes that tell them apart"
+            raise configs.ConfigError(f"--init_from {source}: {what} configuration {g} ({text}){hint}")
         index.append(match[0])
     with ckpt.Checkpointer(source, read_only=True) as reader:
         step = reader.latest_step()
