@@ -143,33 +143,26 @@ case $phase in
     cp "gpu_runs/screen7_$variant/metrics.jsonl" "$out/screen7_${variant}_metrics.jsonl" 2>/dev/null
     cp "gpu_runs/screen7_$variant/results.json" "$out/screen7_${variant}_results.json" 2>/dev/null
     ;;
-  long7)
-    # grasp7, the thesis budget (10,000 epochs x 2,000 attempts per seed, alpha 1.0 -> 0.5 over the first 2,000),
+  long7|late7)
+    # long7: grasp7, the thesis budget (10,000 epochs x 2,000 attempts per seed, alpha 1.0 -> 0.5 over the first 2,000),
     # seeds L7_SEEDS (0,1,2,3) vmapped in one MJX program (nested vmap rule), with models/grasp7's loss and steps
-    # (--unscale, beta 3, flow_lr 3e-4, its reward); stops L7_MARGIN (20) s before SECONDS with a checkpoint (rerun with
-    # gpu_runs/long7 carried to go on); the work directory comes back as $OUT/long7.tar
+    # (--unscale, beta 3, flow_lr 3e-4, its reward). late7: that program from long7's latest checkpoint (gpu_runs/long7,
+    # carried) to LATE7_EPOCHS (11,000) with the grid LATE7_GRID (alpha_end=0.5,0.2): per seed the unchanged run and the
+    # changed ones in one program, same state and keys (sweep.py --init_from). Both stop L7_MARGIN (20) s before SECONDS
+    # with a checkpoint (rerun with gpu_runs/<job> carried to go on); the work directory comes back as $OUT/<job>.tar
     mkdir -p gpu_runs
+    if [ "$phase" = long7 ]; then
+      job=(--epochs=${L7_EPOCHS:-10000})
+    else
+      job=(--epochs=${LATE7_EPOCHS:-11000} --grid="${LATE7_GRID:-alpha_end=0.5,0.2}" --init_from=gpu_runs/long7)
+    fi
     timeout "$1" python3 -m experiments.sweep --target=grasp7 --target_kwargs=vmap=nested,success_low=0.0001,reward_l=0.009,reward_v=0.000025 \
-      --seeds=${L7_SEEDS:-0,1,2,3} --epochs=${L7_EPOCHS:-10000} --decay_epochs=2000 --alpha_start=1.0 \
+      --seeds=${L7_SEEDS:-0,1,2,3} --decay_epochs=2000 --alpha_start=1.0 \
       --alpha_end=0.5 --beta=3 --flow_lr=0.0003 --unscale --pretrain_steps=1000 --chunk=50 \
-      --checkpoint_every=500 --workdir=gpu_runs/long7 --stop_after_s=$(($1 - ${L7_MARGIN:-20})) --noprogress \
-      --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/long7.log" | tail -n 16
+      --checkpoint_every=500 "${job[@]}" --workdir="gpu_runs/$phase" --stop_after_s=$(($1 - ${L7_MARGIN:-20})) --noprogress \
+      --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/$phase.log" | tail -n 16
     echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
-    tar -cf "$out/long7.tar" -C gpu_runs long7
-    ;;
-  late7)
-    # long7's program from its latest checkpoint (gpu_runs/long7, carried) to LATE7_EPOCHS (11,000) with the grid
-    # LATE7_GRID (alpha_end=0.5,0.2): per seed the unchanged run and the changed ones in one program, same state and
-    # keys (sweep.py --init_from); resumable like long7; the work directory comes back as $OUT/late7.tar
-    mkdir -p gpu_runs
-    timeout "$1" python3 -m experiments.sweep --target=grasp7 --target_kwargs=vmap=nested,success_low=0.0001,reward_l=0.009,reward_v=0.000025 \
-      --seeds=${L7_SEEDS:-0,1,2,3} --epochs=${LATE7_EPOCHS:-11000} --decay_epochs=2000 --alpha_start=1.0 \
-      --alpha_end=0.5 --beta=3 --flow_lr=0.0003 --unscale --pretrain_steps=1000 --chunk=50 \
-      --checkpoint_every=500 --grid="${LATE7_GRID:-alpha_end=0.5,0.2}" --init_from=gpu_runs/long7 \
-      --workdir=gpu_runs/late7 --stop_after_s=$(($1 - ${L7_MARGIN:-20})) --noprogress \
-      --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/late7.log" | tail -n 16
-    echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
-    tar -cf "$out/late7.tar" -C gpu_runs late7
+    tar -cf "$out/$phase.tar" -C gpu_runs "$phase"
     ;;
   sim)
     timeout "$1" python3 benchmarks/grasp_sim.py --presets=${SIM_PRESETS:-default,it4_ls4,lean,tf32} \

@@ -261,10 +261,9 @@ def _retry_by_dim(target, succ, x_top, trials, ok, *, retries, noise, seed, batc
     if target.name in envs.GRASP_TARGET_NAMES:
         from envs.grasp import start_classes
 
-        failed = trials[~ok]
-        start = start_classes(np.asarray(target.info["to_grasp7"](jnp.asarray(failed, jnp.float32))).reshape(-1, 7),
-                              target.info["config"]) if len(failed) else {"floor": np.zeros(0, bool),
-                                                                          "brick": np.zeros(0, bool)}
+        failed = trials[~ok]  # (F, D); start_classes takes F = 0 too
+        start = start_classes(np.asarray(target.info["to_grasp7"](jnp.asarray(failed, jnp.float32))),
+                              target.info["config"])
         out.update(top_surrogate_failed_retries_floor=np.int32(start["floor"].sum()),
                    top_surrogate_failed_retries_brick=np.int32(start["brick"].sum()))
         log(f"of its {len(failed)} failed re-tries (noise in every dimension) {int(start['floor'].sum())} start in "

@@ -360,7 +360,7 @@ def sweep(cfg: configs.RunConfig, workdir: str, *, seeds: Sequence[int] = (0,),
     wall_before = max([r.get("wall_s", 0.0) for r in records] + [0.0])
     with open(jsonl, "w") as fh:
         fh.writelines(json.dumps(r, sort_keys=True) + "\n" for r in records)
-    if start and record.get("init_epoch") == start and not records:
+    if "init_epoch" in record:  # set by _open_sweep on a fresh --init_from start only
         log(f"sweep {workdir} starts from {init_from} at epoch {start}")
     elif start:
         log(f"resuming sweep {workdir} from epoch {start}")
