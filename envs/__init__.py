@@ -2,7 +2,7 @@
 
 Names: gmm, sparse_gmm, gmm40, planar (envs/targets.py), planar_vips (envs/planar_vips.py),
 the contextual gmm_rot (envs/contextual.py: a ``ContextualTarget``, rewards r(x, c)) and
-grasp3, grasp7 and the contextual grasp7_pose (the brick's pose on the tray; envs/grasp.py,
+grasp3, grasp7 and the contextual grasp7_pose and grasp3_pose (the brick's pose on the tray; envs/grasp.py,
 imported only when asked for, so the analytic targets never load MuJoCo).  A user's own
 reward becomes a target with ``target_from_reward(fn, low, high, host=...)``
 (envs/custom.py), or ``make_target(fn, low=..., high=...)``.
@@ -18,15 +18,17 @@ from envs.planar_vips import make_planar_vips
 from envs.targets import Target, make_gmm, make_gmm40, make_planar, make_sparse_gmm
 
 __all__ = ["Target", "ContextualTarget", "TARGET_NAMES", "GRASP_TARGET_NAMES", "GRASP7_DIM_NAMES", "CONTEXTUAL_TARGET_NAMES",
-           "is_contextual", "make_target", "target_from_reward"]
+           "GRASP_POSE_TARGET_NAMES", "is_contextual", "make_target", "target_from_reward"]
 
 # The simulated grasps (envs/grasp.py): a rollout and a 7-DOF grasp map in Target.info.
 GRASP_TARGET_NAMES = ("grasp3", "grasp7")
 # grasp7's action: the TCP's position (m), its roll, pitch, yaw (rad) and the commanded finger gap (m)
 GRASP7_DIM_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gap")
 # Targets with a context: make_target returns a ContextualTarget (rewards r(x, c)).
-CONTEXTUAL_TARGET_NAMES = ("gmm_rot", "grasp7_pose")
-TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar", "planar_vips", "gmm_rot") + GRASP_TARGET_NAMES + ("grasp7_pose",)
+# The grasps with the brick's pose as the context (envs/grasp.py GRASP_POSE_TARGET_NAMES).
+GRASP_POSE_TARGET_NAMES = ("grasp7_pose", "grasp3_pose")
+CONTEXTUAL_TARGET_NAMES = ("gmm_rot",) + GRASP_POSE_TARGET_NAMES
+TARGET_NAMES = ("gmm", "sparse_gmm", "gmm40", "planar", "planar_vips", "gmm_rot") + GRASP_TARGET_NAMES + GRASP_POSE_TARGET_NAMES
 
 _ANALYTIC = {
     "gmm": make_gmm,
@@ -52,11 +54,11 @@ def make_target(name, **kwargs) -> Target | ContextualTarget:
         factory, args = target_from_reward, (name,)
     elif name not in TARGET_NAMES:
         raise ValueError(f"unknown target {name!r}; valid names: {', '.join(TARGET_NAMES)}")
-    elif name in GRASP_TARGET_NAMES + ("grasp7_pose",):
+    elif name in GRASP_TARGET_NAMES + GRASP_POSE_TARGET_NAMES:
         from envs.grasp import make_grasp_pose_target, make_grasp_target  # lazy: MuJoCo/MJX
 
-        if name == "grasp7_pose":
-            return make_grasp_pose_target(**kwargs)
+        if name in GRASP_POSE_TARGET_NAMES:
+            return make_grasp_pose_target(name=name, **kwargs)
         return make_grasp_target(name, **kwargs)
     else:
         factory, args = _ANALYTIC[name], ()

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from envs import GRASP_POSE_TARGET_NAMES
 from envs import grasp_geometry as gg
 from envs import grasp_model as gm
 from envs.grasp_model import (GRASP3_HIGH, GRASP3_LOW, GRASP7_HIGH, GRASP7_LOW,
@@ -366,7 +367,7 @@ def _target_config(name: str, config: GraspConfig | None, kwargs: dict) -> Grasp
     unknown = sorted(set(kwargs) - set(fields))
     if unknown:
         raise ValueError(f"target {name!r} takes no argument(s) {unknown}; accepted: config, backend, "
-                         f"{'vmap, ' if name != 'grasp7_pose' else ''}"
+                         f"{'vmap, ' if name not in GRASP_POSE_TARGET_NAMES else ''}"
                          f"{', '.join(fields)}")
     if config is None:
         return GraspConfig(**kwargs)
@@ -483,8 +484,8 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: 
 
 
 def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = "mjx",
-                           **kwargs):
-    """``grasp7_pose``: the grasp7 attempt with the brick's pose on the tray as the context.
+                           name: str = "grasp7_pose", **kwargs):
+    """``grasp7_pose`` / ``grasp3_pose``: a grasp with the brick's pose on the tray as the context.
 
     x = (px, py, pz, roll, pitch, yaw, gap) in the world frame, as for grasp7 (the user knows
     the brick's pose, e.g. from a camera, and asks the policy for a world-frame grasp);
@@ -494,14 +495,17 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
     centre in x-y (the brick must start between the open pads; 32.9 mm the farthest measured,
     docs/grasp.md, "The brick's pose as a context"), so [0.5, 0.7] x [-0.1, 0.1] holds every
     such TCP for every pose in the range.  The reward is grasp7's with mu_t the
-    brick's own rest centre.
+    brick's own rest centre.  ``grasp3_pose`` is the same with grasp3's action x = (px, py,
+    yaw) in the world frame (``expand_grasp3``: height, roll, pitch and gap fixed) and
+    grasp3's box, which holds grasp7's x-y and yaw ranges.
 
     Args:
       config: a GraspConfig; alternatively its fields as keyword arguments.
       backend: "mjx" (``make_pose_rollout``) or "mujoco" (plain MuJoCo behind
         ``jax.pure_callback``).
+      name: "grasp7_pose" (x (N, 7)) or "grasp3_pose" (x (N, 3)).
     Returns:
-      envs.contextual.ContextualTarget with reward(x (N, 7), c (N, 3)) -> (N,) float32,
+      envs.contextual.ContextualTarget with reward(x (N, D), c (N, 3)) -> (N,) float32,
       sample_context(key, n) -> (n, 3) (uniform over the range), features(c) -> (N, 4)
       = ((x - 0.6) / 0.05, y / 0.05, cos yaw, sin yaw) in [-1, 1]^4, evaluate(key, x (S, 7),
       c (3,), log_prob_fn=None, alpha=1.0) -> grasp7's evaluate dict at one pose
@@ -510,18 +514,27 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
       ``context_anchor`` = DEFAULT_CONTEXT, the tray centre with yaw 0 (a context
       curriculum of width w draws x, y, yaw within w of the range's half-widths around it).
       ``info`` adds rollout(x, c) -> (reward, success, info) of pairs, evaluate_pairs(key, x,
-      c (S, 3)), the context box, the plain-MuJoCo reference and the pose helpers.  Concrete
-      contexts are checked (shape, range: a ValueError); traced ones for their shape.
+      c (S, 3)), the context box, the plain-MuJoCo reference, the pose helpers (on grasp7
+      actions) and ``to_grasp7``.  Concrete contexts are checked (shape, range: a ValueError);
+      traced ones for their shape.
     """
     from envs.contextual import ContextualTarget, uniform_contexts
 
-    config = _target_config("grasp7_pose", config, kwargs)
+    if name not in GRASP_POSE_TARGET_NAMES:
+        raise ValueError(f"unknown grasp pose target {name!r}; valid: {', '.join(GRASP_POSE_TARGET_NAMES)}")
+    config = _target_config(name, config, kwargs)
     rollout = _backend_rollout(config, backend, pose=True)
     centre = 0.5 * (gm.CONTEXT_LOW[:2] + gm.CONTEXT_HIGH[:2])
     half = 0.5 * (gm.CONTEXT_HIGH[:2] - gm.CONTEXT_LOW[:2])
+    if name == "grasp7_pose":
+        dim, low, high = 7, GRASP7_LOW, GRASP7_HIGH
+        to7 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    else:
+        dim, low, high = 3, GRASP3_LOW, GRASP3_HIGH
+        to7 = lambda x: expand_grasp3(jnp.asarray(x, jnp.float32), config)  # noqa: E731
 
     def run(x, c):
-        return rollout(jnp.asarray(x, jnp.float32), c)
+        return rollout(to7(x), c)
 
     def reward(x, c):
         return run(x, c)[0]
@@ -534,7 +547,7 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
     def evaluate_pairs(key, x, c, log_prob_fn=None, alpha=1.0):
         del key, log_prob_fn, alpha  # the simulator is the yardstick; nothing is tempered
         r, success, info = run(x, c)
-        yaw = jnp.asarray(x, jnp.float32)[:, 5] - jnp.asarray(c, jnp.float32)[:, 2]
+        yaw = to7(x)[:, 5] - jnp.asarray(c, jnp.float32)[:, 2]
         return _outcome_metrics(r, success, info, jnp.mod(yaw + math.pi, 2 * math.pi) - math.pi)
 
     def evaluate(key, x, c, log_prob_fn=None, alpha=1.0):
@@ -545,15 +558,15 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
     rng = np.random.default_rng(20261216)
     eval_contexts = rng.uniform(gm.CONTEXT_LOW, gm.CONTEXT_HIGH, (100, 3)).astype(np.float32)
     info = {"config": config, "rollout": run, "pose_rollout": rollout, "backend": backend,
-            "evaluate_pairs": evaluate_pairs,
+            "evaluate_pairs": evaluate_pairs, "to_grasp7": to7,
             "context_low": gm.CONTEXT_LOW.copy(), "context_high": gm.CONTEXT_HIGH.copy(),
-            "reference": lambda x, c: reference_rollout(np.asarray(x), config, c=np.asarray(c)),
+            "reference": lambda x, c: reference_rollout(np.asarray(to7(x)), config, c=np.asarray(c)),
             "default_context": gm.DEFAULT_CONTEXT.copy(),
             "actions_at_pose": lambda x, c: gm.actions_at_pose(x, c, xp=jnp),
             "actions_at_default": lambda x, c: gm.actions_at_default(x, c, xp=jnp),
             "context_names": ("brick x (m)", "brick y (m)", "brick yaw (rad)")}
     return ContextualTarget(
-        name="grasp7_pose", dim=7, low=GRASP7_LOW.copy(), high=GRASP7_HIGH.copy(),
+        name=name, dim=dim, low=low.copy(), high=high.copy(),
         context_dim=3, feature_dim=4, feature_low=-np.ones(4, np.float32),
         feature_high=np.ones(4, np.float32),
         sample_context=uniform_contexts(gm.CONTEXT_LOW, gm.CONTEXT_HIGH), features=features,

@@ -77,7 +77,7 @@ class RunConfig:
     """One training run. Field docs are the flag help texts (``metadata['help']``)."""
 
     # target
-    target: str = _f("gmm", "target name: gmm, sparse_gmm, gmm40, planar, planar_vips, gmm_rot (contextual), grasp3, grasp7, grasp7_pose (contextual)")
+    target: str = _f("gmm", "target name: gmm, sparse_gmm, gmm40, planar, planar_vips, gmm_rot (contextual), grasp3, grasp7, grasp7_pose, grasp3_pose (contextual)")
     target_kwargs: Any = _f((), "target factory arguments as key=value pairs, e.g. n_links=7,prior=True",
                             "kwargs")
     box_low: Any = _f(None, "lower corner of the flow's box, one value per dimension (default: the target's)",

@@ -1,4 +1,4 @@
-"""The grasp with the brick's pose as a context (grasp7_pose): MJX and plain MuJoCo.
+"""The grasps with the brick's pose as a context (grasp7_pose, grasp3_pose): MJX and plain MuJoCo.
 
 The MJX pose rollout compiles once, for a batch of 8, in the module fixture; every MJX case
 sits in that batch.  The rest runs in plain MuJoCo (seconds).
@@ -277,3 +277,30 @@ def test_grasp7_pose_target_on_the_host_backend_under_jit_and_vmap(reference):
         envs.make_target("grasp9_pose")
     with pytest.raises(ValueError, match="bogus"):
         envs.make_target("grasp7_pose", bogus=1.0)
+
+
+def test_grasp3_pose_is_grasp7_pose_with_grasp3s_fixed_height_tilt_and_gap():
+    target = envs.make_target("grasp3_pose", backend="mujoco")
+    seven = envs.make_target("grasp7_pose", backend="mujoco")
+    assert (target.name, target.dim, target.context_dim, target.feature_dim) == ("grasp3_pose", 3, 3, 4)
+    np.testing.assert_array_equal(target.low, gm.GRASP3_LOW)
+    np.testing.assert_array_equal(target.high, gm.GRASP3_HIGH)
+    np.testing.assert_array_equal(target.eval_contexts, seven.eval_contexts)
+    rows = [0, 4, 6, 3]  # the grasp3 height, tilt and gap: centred, 5 mm off, yaw pi, finger in the brick
+    c = POSES[rows]
+    x7 = np.asarray(gm.actions_at_pose(RELATIVE[rows], c), np.float32)
+    x3 = x7[:, [0, 1, 5]]
+    np.testing.assert_array_equal(np.asarray(target.info["to_grasp7"](x3)), x7)
+    r3 = jax.jit(target.reward)(x3, c)
+    np.testing.assert_array_equal(np.asarray(r3), np.asarray(seven.reward(x7, c)))
+    _, success, info = target.info["reference"](x3, c)
+    np.testing.assert_array_equal(success, EXPECTED_SUCCESS[rows])
+    np.testing.assert_array_equal(info["start_penetration"], EXPECTED_PENETRATION[rows])
+    at_first = np.asarray(gm.actions_at_pose(RELATIVE[[0, 4, 3]], c[[0, 0, 0]]), np.float32)[:, [0, 1, 5]]
+    metrics = target.evaluate(jax.random.key(0), at_first, c[0])  # three grasps at the first row's pose
+    assert float(metrics["success_rate"]) == pytest.approx(2 / 3)
+    assert float(metrics["start_penetration_rate"]) == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match=r"grasp3 actions must have shape \(N, 3\)"):
+        target.reward(x7, c)
+    with pytest.raises(ValueError, match=r"takes no argument\(s\) \['vmap'\]; accepted: config, backend, timestep"):
+        envs.make_target("grasp3_pose", vmap="nested")
