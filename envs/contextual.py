@@ -61,7 +61,8 @@ class ContextualTarget:
         METHOD §6 of samples x of p(. | c) against q~(. | c)^(1/alpha); log_prob_fn
         maps (M, D) -> (M,), log p(. | c).
       eval_contexts: (J, C) float32, held-out contexts for ``Trainer.evaluate``.
-      info: extra facts.
+      info: extra facts; ``info["info_at"]``, if given, maps c to facts of the plain target
+        at c that ``at`` adds to its info.
       context_anchor: None, or (C,) float32: the context a that a context curriculum
         (``TrainConfig.context_curriculum``, METHOD.md §9) starts from: training then draws
         c = c' − (1 − w(t))(c' − a), c' ~ rho, which for w near 0 lies near a. Pick a
@@ -111,8 +112,11 @@ class ContextualTarget:
         def evaluate(key, x, log_prob_fn, alpha):
             return self.evaluate(key, x, c, log_prob_fn, alpha)
 
+        info = {"context": c, "contextual": self}
+        if "info_at" in self.info:  # the target's own facts at c (the grasps: their rollout at c)
+            info.update(self.info["info_at"](c))
         return Target(name=f"{self.name}@context", dim=self.dim, low=self.low, high=self.high,
-                      reward=reward, evaluate=evaluate, info={"context": c, "contextual": self})
+                      reward=reward, evaluate=evaluate, info=info)
 
 
 def is_contextual(target) -> bool:

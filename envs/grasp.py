@@ -483,6 +483,25 @@ def make_grasp_target(name: str, config: GraspConfig | None = None, *, backend: 
                   evaluate=evaluate, info=info)
 
 
+def _info_at_pose(rollout, to7, config: GraspConfig, c) -> dict:
+    """The grasp facts of a pose target at one brick pose c (3,) (``ContextualTarget.at``):
+    ``rollout`` x7 (N, 7) -> (reward, success, info) with the brick at c, ``to_grasp7``, and
+    ``to_default_pose`` x (N, D) -> the same grasps relative to the brick moved to its default
+    pose (``grasp_model.actions_at_default``), for what reads a grasp relative to the brick
+    (yaw modes, start classes, renderings)."""
+    c = jnp.asarray(c, jnp.float32)
+
+    def run(x7):
+        x7 = jnp.asarray(x7, jnp.float32)
+        return rollout(x7, jnp.broadcast_to(c, x7.shape[:1] + (3,)))
+
+    def to_default_pose(x):
+        x7 = to7(x)
+        return gm.actions_at_default(x7, jnp.broadcast_to(c, x7.shape[:1] + (3,)), xp=jnp)
+
+    return {"rollout": run, "to_grasp7": to7, "to_default_pose": to_default_pose, "config": config}
+
+
 def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = "mjx",
                            name: str = "grasp7_pose", **kwargs):
     """``grasp7_pose`` / ``grasp3_pose``: a grasp with the brick's pose on the tray as the context.
@@ -564,7 +583,8 @@ def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = 
             "default_context": gm.DEFAULT_CONTEXT.copy(),
             "actions_at_pose": lambda x, c: gm.actions_at_pose(x, c, xp=jnp),
             "actions_at_default": lambda x, c: gm.actions_at_default(x, c, xp=jnp),
-            "context_names": ("brick x (m)", "brick y (m)", "brick yaw (rad)")}
+            "context_names": ("brick x (m)", "brick y (m)", "brick yaw (rad)"),
+            "info_at": lambda c: _info_at_pose(rollout, to7, config, c)}
     return ContextualTarget(
         name=name, dim=dim, low=low.copy(), high=high.copy(),
         context_dim=3, feature_dim=4, feature_low=-np.ones(4, np.float32),

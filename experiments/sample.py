@@ -87,7 +87,7 @@ def load_run(workdir: str, simulator: str | None = None):
         except (configs.ConfigError, TypeError) as err:
             raise ckpt.CheckpointError(f"config of the checkpoint in {workdir} is not a run config ({err})") from None
         if simulator:
-            if cfg.target not in envs.GRASP_TARGET_NAMES:
+            if cfg.target not in envs.GRASP_TARGET_NAMES + envs.GRASP_POSE_TARGET_NAMES:
                 raise configs.ConfigError(f"--simulator applies to grasp targets; {workdir} trained {cfg.target!r}")
             from envs.grasp import GRASP_BACKENDS
 
@@ -155,6 +155,19 @@ def parse_context(text, target) -> np.ndarray | None:
     return c.astype(np.float32)
 
 
+def _is_grasp(target) -> bool:
+    """A grasp target, or a grasp pose target at one pose (its info has the rollout at c)."""
+    return target.name in envs.GRASP_TARGET_NAMES or "to_grasp7" in target.info
+
+
+def _relative_grasp7(target, x) -> np.ndarray:
+    """Grasp7 actions x (N, D) relative to the brick at its default pose (numpy): a grasp pose
+    target at c moves them with the brick (``to_default_pose``), so that yaw modes, start
+    classes and renderings read the grasp on the brick."""
+    fn = target.info.get("to_default_pose", target.info["to_grasp7"])
+    return np.asarray(fn(jnp.asarray(x, jnp.float32)))
+
+
 def success_fn(target) -> Callable | None:
     """x (N, D) -> success (N,) bool for targets that define one (planar, grasps), else None."""
     info = target.info
@@ -163,7 +176,7 @@ def success_fn(target) -> Callable | None:
         radius = float(info["success_radius"])
         tip = info["tip"]
         return lambda x: jnp.linalg.norm(tip(x) - goal, axis=-1) < radius
-    if target.name in envs.GRASP_TARGET_NAMES:
+    if _is_grasp(target):
         rollout, to7 = info["rollout"], info["to_grasp7"]
         return lambda x: rollout(to7(jnp.asarray(x, jnp.float32)))[1]
     return None
@@ -171,7 +184,7 @@ def success_fn(target) -> Callable | None:
 
 def outcome_fn(target) -> Callable:
     """x (N, D) -> (reward (N,), success (N,) bool or None), one simulation for grasps."""
-    if target.name in envs.GRASP_TARGET_NAMES:
+    if _is_grasp(target):
         rollout, to7 = target.info["rollout"], target.info["to_grasp7"]
 
         def grasp(x):
@@ -258,12 +271,11 @@ def _retry_by_dim(target, succ, x_top, trials, ok, *, retries, noise, seed, batc
     log(f"retry success of the top {x_top.shape[0]} by surrogate with the noise in one dimension only: "
         + ", ".join(f"{n} {r:.3f}" for n, r in zip(names, by_dim)) + f" (all at once: {ok.mean():.3f})")
     out = dict(top_surrogate_retry_by_dim=by_dim, top_surrogate_failed_retries=np.int32((~ok).sum()))
-    if target.name in envs.GRASP_TARGET_NAMES:
+    if _is_grasp(target):
         from envs.grasp import start_classes
 
         failed = trials[~ok]  # (F, D); start_classes takes F = 0 too
-        start = start_classes(np.asarray(target.info["to_grasp7"](jnp.asarray(failed, jnp.float32))),
-                              target.info["config"])
+        start = start_classes(_relative_grasp7(target, failed), target.info["config"])
         out.update(top_surrogate_failed_retries_floor=np.int32(start["floor"].sum()),
                    top_surrogate_failed_retries_brick=np.int32(start["brick"].sum()))
         log(f"of its {len(failed)} failed re-tries (noise in every dimension) {int(start['floor'].sum())} start in "
@@ -310,7 +322,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         features = jnp.asarray(target.features(jnp.asarray(c)[None]))
         flow_kw = dict(context=features[0])
         target = target.at(c)
-    if render and target.name not in envs.GRASP_TARGET_NAMES:
+    if render and not _is_grasp(target):
         raise configs.ConfigError(f"--render draws grasp attempts; target {target.name!r} has none")
     out = out or os.path.join(workdir, "samples.npz")
     out_dir = os.path.dirname(os.path.abspath(out))
@@ -339,10 +351,10 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
             arrays["success"] = success.astype(bool)
         log(f"re-evaluated {num_samples} samples: mean reward {arrays['reward'].mean():.4g}" + (
             f", success rate {arrays['success'].mean():.3f}" if "success" in arrays else ""))
-        if target.name in envs.GRASP_TARGET_NAMES:
+        if _is_grasp(target):
             from envs.grasp import count_yaw_modes, start_classes, yaw_mode_bins
 
-            x7 = np.asarray(target.info["to_grasp7"](jnp.asarray(x_np, jnp.float32)))
+            x7 = _relative_grasp7(target, x_np)
             yaw = x7[:, 5]
             arrays["num_yaw_modes"] = np.int32(count_yaw_modes(jnp.asarray(yaw), jnp.asarray(arrays["success"])))
             log(f"distinct yaw modes among successes: {int(arrays['num_yaw_modes'])}")
@@ -409,7 +421,7 @@ def _render(target, x: np.ndarray, arrays: dict, out_dir: str, ranking: str) -> 
 
     idx = arrays[f"top_{ranking}_idx"]
     rate = arrays.get(f"top_{ranking}_retry_success")
-    x7 = np.asarray(target.info["to_grasp7"](jnp.asarray(x[idx], jnp.float32)))
+    x7 = _relative_grasp7(target, x[idx])
     frames = os.path.join(out_dir, "frames")
     os.makedirs(frames, exist_ok=True)
     rows, titles = [], []
