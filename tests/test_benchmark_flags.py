@@ -1,4 +1,4 @@
-"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py and surrogate_fit.py: bad flags are one-line errors (exit 2), before any work.
+"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py, grasp_pose.py and surrogate_fit.py: bad flags are one-line errors (exit 2), before any work.
 
 The command lines of each script run in one interpreter (tests/cli_driver.py), each exactly as
 its own command line would."""
@@ -27,6 +27,15 @@ CASES = [
      "and length > 0, got (0.1,)"),
     ("benchmarks.gmm_rot", ["--cond_beta_ramp=x,3"], "gmm_rot.py: error: --cond_beta_ramp must be f0,length, got 'x,3'"),
     ("benchmarks.gmm_rot", ["--cond_flow_steps=0"], "gmm_rot.py: error: --flow_steps must be a positive integer, got 0"),
+    ("benchmarks.grasp_pose", ["--epochs=0"], "grasp_pose.py: error: --epochs must be >= 1, got 0"),
+    ("benchmarks.grasp_pose", ["--seeds=a"], "grasp_pose.py: error: --seeds and --surrogate must be comma-separated "
+     "integers, got 'a' and '128,128'"),
+    ("benchmarks.grasp_pose", ["--top_k=600"], "grasp_pose.py: error: --top_k must be at most --recheck_samples=500, "
+     "got 600"),
+    ("benchmarks.grasp_pose", ["--baseline_contexts=101"], "grasp_pose.py: error: --baseline_contexts must be in 0..100 "
+     "(the held-out poses), got 101"),
+    ("benchmarks.grasp_pose", ["--batch=7", "--buffer=0"], "grasp_pose.py: error: --buffer_size must be a positive "
+     "integer, got 0"),
     ("benchmarks.surrogate_fit", ["--epochs=0"], "surrogate_fit.py: error: --epochs must be a positive integer, got 0"),
     ("benchmarks.surrogate_fit", ["--std=1,x"], "surrogate_fit.py: error: --std must be comma-separated numbers, got '1,x'"),
     ("benchmarks.surrogate_fit", ["--target=gmm", "--target_kwargs=", "--mean=0,0,0"],

@@ -1,0 +1,269 @@
+"""One grasp policy for every brick pose, against a policy trained per pose.
+
+    python -m benchmarks.grasp_pose --out=DIR                                  # CPU, grasp3_pose, plain MuJoCo
+    python -m benchmarks.grasp_pose --action=7 --backend=mjx --batch=2000 ...  # grasp7_pose on a GPU
+
+The brick lies anywhere on the tray: c = (x, y, yaw), x in [0.55, 0.65], y in [-0.05, 0.05],
+any yaw (``grasp3_pose`` / ``grasp7_pose``, envs/grasp.py; METHOD.md §9). In one run:
+
+* conditional: the seeds of ``--seeds`` (one vmapped program) train p(x | c) on a fresh brick
+  pose per attempt every epoch; every ``--every`` epochs it is evaluated at the target's 100
+  held-out poses (``eval_contexts``): the success of ``--eval_samples`` policy samples at each.
+  At the end, at each held-out pose, the ``--top_k`` of ``--recheck_samples`` samples by
+  surrogate are re-tried ``--retries`` times under pose noise (``experiments.sample``'s
+  re-check: Gaussian, ``--retry_noise`` x the box width per dimension).
+* baseline: the unconditional method with the same settings, trained at each of the first
+  ``--baseline_contexts`` held-out poses (``ContextualTarget.at(c)``, one program vmapped
+  over the poses), evaluated at its own pose every ``--every`` epochs.
+
+"Attempts to the goal" are simulated attempts up to the first evaluation whose success of
+policy samples reaches ``--goal`` (for the conditional run: the mean over the 100 poses; its
+total; for the baseline: each pose's own run). The comparison per pose divides the
+conditional's total by ``--per_poses`` (20): what the one policy costs per pose when a user
+needs that many poses, against what one unconditional run costs for one pose.
+
+Writes ``<out>/grasp_pose.json`` (settings, curves, per-seed rows with the per-pose values,
+baseline rows, wall times, device) as it goes and prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import app, flags
+
+import envs
+from experiments import configs
+from experiments.records import write_json
+from experiments.sample import _surrogate_of, retry_outcomes, success_fn
+from flowps_jax.train import make_trainer
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("out", "/tmp/grasp_pose", "output directory")
+flags.DEFINE_enum("action", "3", ["3", "7"], "grasp3_pose (px, py, yaw) or grasp7_pose (the 7-DOF grasp)")
+flags.DEFINE_enum("backend", "mujoco", ["mujoco", "mjx"], "simulator: plain MuJoCo on the host threads or MJX")
+flags.DEFINE_string("seeds", "0", "seeds of the conditional run (one vmapped program)")
+flags.DEFINE_integer("epochs", 600, "conditional: epochs")
+flags.DEFINE_integer("batch", 500, "attempts per epoch (both runs)")
+flags.DEFINE_float("decay_epochs", 300.0, "epochs of the alpha ramp 1.0 -> 0.5 (both runs)")
+flags.DEFINE_integer("hidden", 128, "width of the flow's conditioners (both runs)")
+flags.DEFINE_string("surrogate", "128,128", "surrogate hidden widths (both runs)")
+flags.DEFINE_integer("buffer", 512, "buffer size (both runs)")
+flags.DEFINE_integer("pretrain_steps", 1000, "pre-training steps to the uniform (both runs)")
+flags.DEFINE_integer("every", 100, "epochs between evaluations")
+flags.DEFINE_integer("eval_samples", 200, "policy samples per pose and evaluation")
+flags.DEFINE_integer("baseline_contexts", 5, "held-out poses with an unconditional run each (0: none)")
+flags.DEFINE_integer("baseline_epochs", 400, "baseline: epochs per pose")
+flags.DEFINE_float("goal", 0.8, "success of policy samples that counts as reaching the goal")
+flags.DEFINE_integer("per_poses", 20, "poses the conditional run's attempts are shared over in the comparison")
+flags.DEFINE_integer("recheck_samples", 500, "re-check: policy samples per pose ranked by surrogate")
+flags.DEFINE_integer("top_k", 10, "re-check: top samples by surrogate per pose")
+flags.DEFINE_integer("retries", 10, "re-check: noisy re-tries of each")
+flags.DEFINE_float("retry_noise", 0.01, "re-check: noise, times the box width per dimension")
+
+
+def _chunks(total, every):
+    done = 0
+    while done < total:
+        n = min(every, total - done)
+        done += n
+        yield n, done
+
+
+def _first(evaluations, ok):
+    """Attempts at the first record that meets the goal (None if none does)."""
+    idx = np.flatnonzero(ok)
+    return int(evaluations[idx[0]]) if idx.size else None
+
+
+def run_config(contextual: bool, epochs: int) -> configs.RunConfig:
+    """The RunConfig of either run (the pose target, or the plain grasp for the baseline's flow)."""
+    name = f"grasp{FLAGS.action}" + ("_pose" if contextual else "")
+    return configs.validate(configs.RunConfig(
+        target=name, target_kwargs=dict(backend=FLAGS.backend), epochs=epochs, batch=FLAGS.batch,
+        decay_epochs=FLAGS.decay_epochs, alpha_start=1.0, alpha_end=0.5, pretrain_steps=FLAGS.pretrain_steps,
+        hidden=FLAGS.hidden, surrogate_hidden=tuple(int(v) for v in FLAGS.surrogate.split(",")),
+        buffer_size=FLAGS.buffer))
+
+
+def recheck(built, state, contexts, key) -> dict:
+    """Per pose (J,): success of the policy samples and of the top-k by surrogate's noisy re-tries."""
+    target, flow = built.target, built.flow
+    sur = _surrogate_of(built)
+    n = FLAGS.recheck_samples
+
+    @jax.jit
+    def draw(params, sur_params, scale, e, k):
+        x, _ = flow.sample_and_log_prob(params, k, n, context=e)
+        f = scale * sur.apply(sur_params, jnp.concatenate([x, jnp.broadcast_to(e, (n, e.shape[-1]))], -1))
+        return x, f
+
+    policy, retry = [], []
+    for j, c in enumerate(np.asarray(contexts)):
+        e = target.features(jnp.asarray(c)[None])[0]
+        x, f = jax.device_get(draw(state.flow_params, state.sur_params, state.reward_scale, e,
+                                   jax.random.fold_in(key, j)))
+        at = target.at(c)
+        succ = success_fn(at)
+        policy.append(float(np.mean(np.asarray(succ(x)))))
+        top = np.asarray(x)[np.argsort(-np.asarray(f), kind="stable")[:FLAGS.top_k]]
+        _, ok = retry_outcomes(succ, top, target.low, target.high, retries=FLAGS.retries, noise=FLAGS.retry_noise,
+                               seed=j, batch=FLAGS.top_k * FLAGS.retries)
+        retry.append(float(ok.mean()))
+    return dict(policy_success=policy, top_retry_success=retry)
+
+
+def run_conditional(seeds, log):
+    cfg = run_config(True, FLAGS.epochs)
+    built = configs.build(cfg)
+    trainer = built.trainer
+    keys = jnp.stack([jax.random.key(s) for s in seeds])
+    hyper = jax.tree.map(lambda v: jnp.broadcast_to(v, (len(seeds),)), built.hyper)
+    t0 = time.time()
+    states = jax.jit(jax.vmap(trainer.init))(keys, hyper)
+    chunk = jax.jit(jax.vmap(trainer.run_chunk, (0, None)), static_argnums=1)
+    evaluate = jax.jit(jax.vmap(trainer.evaluate, (0, 0, None)), static_argnums=2)
+    curve = []
+    for n, done in _chunks(cfg.epochs, FLAGS.every):
+        states, _ = chunk(states, n)
+        ev = jax.device_get(evaluate(states, jax.vmap(lambda k: jax.random.fold_in(k, 1))(states.key),
+                                     FLAGS.eval_samples))
+        curve.append(dict(epoch=done, evaluations=np.asarray(states.num_evaluations).tolist(),
+                          success=ev["success_rate"].tolist(), success_min=ev["success_rate_min"].tolist(),
+                          success_per_context=ev["success_rate_per_context"].tolist(),
+                          wall_s=round(time.time() - t0, 1)))
+        log(f"conditional epoch {done}: success over the poses {np.round(ev['success_rate'], 3)} "
+            f"(worst {np.round(ev['success_rate_min'], 3)}), {curve[-1]['wall_s']} s")
+        yield dict(config=cfg.to_dict(), curve=curve, unfinished=True)
+    train_s = time.time() - t0
+    rows = []
+    contexts = built.target.eval_contexts
+    for i, seed in enumerate(seeds):
+        state = jax.tree.map(lambda v: v[i], states)
+        t1 = time.time()
+        re = recheck(built, state, contexts, jax.random.fold_in(jax.random.key(seed), 99))
+        evals = np.array([r["evaluations"][i] for r in curve])
+        success = np.array([r["success"][i] for r in curve])
+        rows.append(dict(seed=seed, success=float(success[-1]), success_min=float(curve[-1]["success_min"][i]),
+                         evaluations=int(evals[-1]), evaluations_to_goal=_first(evals, success >= FLAGS.goal),
+                         recheck_policy_success_mean=float(np.mean(re["policy_success"])),
+                         recheck_top_retry_median=float(np.median(re["top_retry_success"])),
+                         recheck_top_retry_min=float(np.min(re["top_retry_success"])),
+                         recheck_s=round(time.time() - t1, 1), **re))
+        log(f"conditional seed {seed}: re-check at {len(contexts)} poses: policy success "
+            f"{rows[-1]['recheck_policy_success_mean']:.3f}, top-{FLAGS.top_k} x {FLAGS.retries} re-tries median "
+            f"{rows[-1]['recheck_top_retry_median']:.3f} (worst pose {rows[-1]['recheck_top_retry_min']:.3f})")
+    yield dict(config=cfg.to_dict(), curve=curve, rows=rows, train_s=round(train_s, 1))
+
+
+def run_baseline(num, log):
+    cfg = run_config(False, FLAGS.baseline_epochs)
+    built = configs.build(cfg)  # the unconditional flow, its TrainConfig and Hyper
+    pose_target = configs.build(run_config(True, FLAGS.baseline_epochs)).target
+    contexts = jnp.asarray(pose_target.eval_contexts[:num])
+    tc = built.trainer.config
+
+    def trainer_at(c):
+        return make_trainer(built.flow, pose_target.at(c), tc)
+
+    keys = jnp.stack([jax.random.key(1000 + j) for j in range(num)])
+    t0 = time.time()
+    states = jax.jit(jax.vmap(lambda c, k: trainer_at(c).init(k, built.hyper)))(contexts, keys)
+    chunk = jax.jit(jax.vmap(lambda c, s, n: trainer_at(c).run_chunk(s, n)[0], (0, 0, None)), static_argnums=2)
+    evaluate = jax.jit(jax.vmap(lambda c, s: trainer_at(c).evaluate(s, jax.random.fold_in(s.key, 1),
+                                                                    FLAGS.eval_samples)))
+    curve = []
+    for n, done in _chunks(cfg.epochs, FLAGS.every):
+        states = chunk(contexts, states, n)
+        ev = jax.device_get(evaluate(contexts, states))
+        curve.append(dict(epoch=done, evaluations=np.asarray(states.num_evaluations).tolist(),
+                          success=ev["success_rate"].tolist(), wall_s=round(time.time() - t0, 1)))
+        log(f"baseline epoch {done}: success at each pose {np.round(ev['success_rate'], 3)}, {curve[-1]['wall_s']} s")
+        yield dict(config=cfg.to_dict(), curve=curve, unfinished=True)
+    rows = []
+    for j in range(num):
+        evals = np.array([r["evaluations"][j] for r in curve])
+        success = np.array([r["success"][j] for r in curve])
+        rows.append(dict(context=np.asarray(contexts[j]).tolist(), success=float(success[-1]),
+                         evaluations_to_goal=_first(evals, success >= FLAGS.goal)))
+    yield dict(config=cfg.to_dict(), curve=curve, rows=rows, wall_s=round(time.time() - t0, 1))
+
+
+def main(argv):
+    if len(argv) > 1:
+        print(f"grasp_pose.py: error: unexpected arguments {argv[1:]}", file=sys.stderr)
+        return 2
+    try:
+        seeds = [int(s) for s in FLAGS.seeds.split(",") if s.strip()]
+        [int(v) for v in FLAGS.surrogate.split(",")]
+    except ValueError:
+        print(f"grasp_pose.py: error: --seeds and --surrogate must be comma-separated integers, got "
+              f"{FLAGS.seeds!r} and {FLAGS.surrogate!r}", file=sys.stderr)
+        return 2
+    errors = [f"--{name} must be >= 1, got {FLAGS[name].value}"
+              for name in ("epochs", "batch", "every", "eval_samples", "baseline_epochs", "per_poses",
+                           "recheck_samples", "top_k", "retries") if FLAGS[name].value < 1]
+    if not seeds:
+        errors.append("--seeds needs at least one seed")
+    if not 0 <= FLAGS.baseline_contexts <= 100:
+        errors.append(f"--baseline_contexts must be in 0..100 (the held-out poses), got {FLAGS.baseline_contexts}")
+    if FLAGS.top_k > FLAGS.recheck_samples:
+        errors.append(f"--top_k must be at most --recheck_samples={FLAGS.recheck_samples}, got {FLAGS.top_k}")
+    if errors:
+        print(f"grasp_pose.py: error: {errors[0]}", file=sys.stderr)
+        return 2
+    try:
+        run_config(True, FLAGS.epochs)
+    except configs.ConfigError as err:
+        print(f"grasp_pose.py: error: {err}", file=sys.stderr)
+        return 2
+    os.makedirs(FLAGS.out, exist_ok=True)
+    log = lambda m: print(m, flush=True)  # noqa: E731
+    log(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
+    result = dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), host=platform.node(),
+                  date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), goal=FLAGS.goal,
+                  per_poses=FLAGS.per_poses, top_k=FLAGS.top_k, retries=FLAGS.retries, retry_noise=FLAGS.retry_noise)
+    for name, run in (("conditional", run_conditional(seeds, log)),
+                      ("baseline", run_baseline(FLAGS.baseline_contexts, log) if FLAGS.baseline_contexts else ())):
+        for record in run:  # every record is written as it comes: a run cut short keeps its curve so far
+            result[name] = record
+            _write(result)
+    log(table(result))
+    return 0
+
+
+def _write(result) -> None:
+    write_json(os.path.join(FLAGS.out, "grasp_pose.json"), result, indent=1, sort_keys=False, default=float)
+
+
+def table(result) -> str:
+    """Markdown summary of a grasp_pose.json record."""
+    per = result["per_poses"]
+    lines = [f"| run | success of policy samples, mean / worst pose | top-{result['top_k']} x {result['retries']} "
+             f"re-tries, median / worst pose | attempts | to success >= {result['goal']:g} | per pose at {per} poses |",
+             "|---|---|---|---|---|---|"]
+    for r in result.get("conditional", {}).get("rows", []):
+        to_goal = r["evaluations_to_goal"]
+        lines.append(f"| conditional, seed {r['seed']} | {r['success']:.3f} / {r['success_min']:.3f} | "
+                     f"{r['recheck_top_retry_median']:.3f} / {r['recheck_top_retry_min']:.3f} | "
+                     f"{r['evaluations']:,} | {to_goal or '-'} | {f'{to_goal / per:,.0f}' if to_goal else '-'} |")
+    base = result.get("baseline", {})
+    if base.get("rows"):
+        rows = base["rows"]
+        success = np.array([r["success"] for r in rows])
+        reached = [r["evaluations_to_goal"] for r in rows if r["evaluations_to_goal"] is not None]
+        med = f"{int(np.median(reached)):,} (median of {len(reached)} of {len(rows)})" if reached else "-"
+        lines.append(f"| baseline, one run per pose ({len(rows)}) | {success.mean():.3f} / {success.min():.3f} "
+                     f"(each at its own pose) | - | {int(base['curve'][-1]['evaluations'][0]):,} per pose | "
+                     f"{med} per pose | {med} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    app.run(main)
