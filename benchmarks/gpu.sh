@@ -18,6 +18,8 @@
 #                                                    #   loss; resumes from gpu_runs/long7, returned as $OUT/long7.tar
 #   bash benchmarks/gpu.sh late7 SECONDS             # long7 from its latest checkpoint on to 11,000 epochs, unchanged
 #                                                    #   and at alpha 0.2 (LATE7_GRID) in one program; gpu_runs/late7
+#   bash benchmarks/gpu.sh pose SECONDS              # grasp_pose: one grasp3_pose policy for every brick pose (MJX,
+#                                                    #   POSE_FLAGS added) against a run per pose; $OUT/grasp_pose.json
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
 #   bash benchmarks/gpu.sh physics SECONDS           # grasp_physics yardsticks with MJX agreement and speed
 #                                                    #   (PHYS_PRESETS, default: default,stiff_elliptic_nostuds_ls2,firm_pads_mu15)
@@ -40,7 +42,7 @@ set -u
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 export PYTHONUNBUFFERED=1
-usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
+usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
 [ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
 phase=$1; shift
 
@@ -57,7 +59,7 @@ fi
 needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
 case $phase in
   tests|quick) ;;
-  train7|train3|screen7|long7|late7|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
+  train7|train3|screen7|long7|late7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
   *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
 esac
 
@@ -163,6 +165,10 @@ case $phase in
       --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/$phase.log" | tail -n 16
     echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
     tar -cf "$out/$phase.tar" -C gpu_runs "$phase"
+    ;;
+  pose)
+    timeout "$1" python3 -m benchmarks.grasp_pose --backend=mjx --out="$out" ${POSE_FLAGS:-} 2>&1 | grep -v -i warp \
+      | tee "$out/grasp_pose.log" | tail -n 12
     ;;
   sim)
     timeout "$1" python3 benchmarks/grasp_sim.py --presets=${SIM_PRESETS:-default,it4_ls4,lean,tf32} \

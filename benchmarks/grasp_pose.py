@@ -2,6 +2,7 @@
 
     python -m benchmarks.grasp_pose --out=DIR                                  # CPU, grasp3_pose, plain MuJoCo
     python -m benchmarks.grasp_pose --action=7 --backend=mjx --batch=2000 ...  # grasp7_pose on a GPU
+    python -m benchmarks.grasp_pose --policy=models/grasp3_pose --out=DIR      # re-check a saved policy
 
 The brick lies anywhere on the tray: c = (x, y, yaw), x in [0.55, 0.65], y in [-0.05, 0.05],
 any yaw (``grasp3_pose`` / ``grasp7_pose``, envs/grasp.py; METHOD.md §9). In one run:
@@ -23,7 +24,9 @@ conditional's total by ``--per_poses`` (20): what the one policy costs per pose 
 needs that many poses, against what one unconditional run costs for one pose.
 
 Writes ``<out>/grasp_pose.json`` (settings, curves, per-seed rows with the per-pose values,
-baseline rows, wall times, device) as it goes and prints a markdown table.
+baseline rows, wall times, device) as it goes, ``poses_seed<S>.png`` (the grasps at the first
+six held-out poses seen from above) and prints a markdown table. ``--policy=DIR`` re-checks a
+saved pose policy the same way instead (``<out>/recheck.json``, ``<out>/poses.png``).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from experiments.sample import _surrogate_of, retry_outcomes, success_fn
 from flowps_jax.train import make_trainer
 
 FLAGS = flags.FLAGS
+FIGURE_POSES = 6  # held-out poses drawn in poses*.png
 flags.DEFINE_string("out", "/tmp/grasp_pose", "output directory")
 flags.DEFINE_enum("action", "3", ["3", "7"], "grasp3_pose (px, py, yaw) or grasp7_pose (the 7-DOF grasp)")
 flags.DEFINE_enum("backend", "mujoco", ["mujoco", "mjx"], "simulator: plain MuJoCo on the host threads or MJX")
@@ -56,6 +60,8 @@ flags.DEFINE_integer("hidden", 128, "width of the flow's conditioners (both runs
 flags.DEFINE_string("surrogate", "128,128", "surrogate hidden widths (both runs)")
 flags.DEFINE_integer("buffer", 512, "buffer size (both runs)")
 flags.DEFINE_integer("pretrain_steps", 1000, "pre-training steps to the uniform (both runs)")
+flags.DEFINE_string("flow_lr_decay", "", "start,length,factor: the flow's learning rate decay (both runs; "
+                    "TrainConfig.flow_lr_decay; default none)")
 flags.DEFINE_integer("every", 100, "epochs between evaluations")
 flags.DEFINE_integer("eval_samples", 200, "policy samples per pose and evaluation")
 flags.DEFINE_integer("baseline_contexts", 5, "held-out poses with an unconditional run each (0: none)")
@@ -66,6 +72,8 @@ flags.DEFINE_integer("recheck_samples", 500, "re-check: policy samples per pose 
 flags.DEFINE_integer("top_k", 10, "re-check: top samples by surrogate per pose")
 flags.DEFINE_integer("retries", 10, "re-check: noisy re-tries of each")
 flags.DEFINE_float("retry_noise", 0.01, "re-check: noise, times the box width per dimension")
+flags.DEFINE_string("policy", "", "re-check a trained pose policy instead (a run directory or models/NAME): "
+                    "its success and top-k re-tries at the 100 held-out poses, and poses.png; no training")
 
 
 def _chunks(total, every):
@@ -89,11 +97,22 @@ def run_config(contextual: bool, epochs: int) -> configs.RunConfig:
         target=name, target_kwargs=dict(backend=FLAGS.backend), epochs=epochs, batch=FLAGS.batch,
         decay_epochs=FLAGS.decay_epochs, alpha_start=1.0, alpha_end=0.5, pretrain_steps=FLAGS.pretrain_steps,
         hidden=FLAGS.hidden, surrogate_hidden=tuple(int(v) for v in FLAGS.surrogate.split(",")),
-        buffer_size=FLAGS.buffer))
+        buffer_size=FLAGS.buffer, flow_lr_decay=_lr_decay()))
 
 
-def recheck(built, state, contexts, key) -> dict:
-    """Per pose (J,): success of the policy samples and of the top-k by surrogate's noisy re-tries."""
+def _lr_decay():
+    text = FLAGS.flow_lr_decay.strip()
+    if not text:
+        return None
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise configs.ConfigError(f"--flow_lr_decay must be start,length,factor, got {text!r}") from None
+
+
+def recheck(built, state, contexts, key) -> tuple[dict, list]:
+    """(per pose (J,): success of the policy samples and of the top-k by surrogate's noisy re-tries, the
+    figure's panels at the first FIGURE_POSES poses)."""
     target, flow = built.target, built.flow
     sur = _surrogate_of(built)
     n = FLAGS.recheck_samples
@@ -104,19 +123,31 @@ def recheck(built, state, contexts, key) -> dict:
         f = scale * sur.apply(sur_params, jnp.concatenate([x, jnp.broadcast_to(e, (n, e.shape[-1]))], -1))
         return x, f
 
-    policy, retry = [], []
+    policy, retry, panels = [], [], []
     for j, c in enumerate(np.asarray(contexts)):
         e = target.features(jnp.asarray(c)[None])[0]
         x, f = jax.device_get(draw(state.flow_params, state.sur_params, state.reward_scale, e,
                                    jax.random.fold_in(key, j)))
         at = target.at(c)
         succ = success_fn(at)
-        policy.append(float(np.mean(np.asarray(succ(x)))))
+        ok = np.asarray(succ(x))
+        policy.append(float(np.mean(ok)))
+        if j < FIGURE_POSES:
+            panels.append((c, np.asarray(at.info["to_grasp7"](x)), ok, f"c = ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.2f}): "
+                           f"{ok.mean():.2f}"))
         top = np.asarray(x)[np.argsort(-np.asarray(f), kind="stable")[:FLAGS.top_k]]
         _, ok = retry_outcomes(succ, top, target.low, target.high, retries=FLAGS.retries, noise=FLAGS.retry_noise,
                                seed=j, batch=FLAGS.top_k * FLAGS.retries)
         retry.append(float(ok.mean()))
-    return dict(policy_success=policy, top_retry_success=retry)
+    return dict(policy_success=policy, top_retry_success=retry), panels
+
+
+def figure(panels, path, title) -> str:
+    """``poses.png``: the policy's grasps at the first held-out poses, seen from above."""
+    from flowps_jax import plotting
+    from envs import grasp_model as gm
+
+    return plotting.plot_pose_grasps(panels, path, half_size=gm.BRICK_HALF_SIZE[:2], suptitle=title)
 
 
 def run_conditional(seeds, log):
@@ -147,7 +178,10 @@ def run_conditional(seeds, log):
     for i, seed in enumerate(seeds):
         state = jax.tree.map(lambda v: v[i], states)
         t1 = time.time()
-        re = recheck(built, state, contexts, jax.random.fold_in(jax.random.key(seed), 99))
+        re, panels = recheck(built, state, contexts, jax.random.fold_in(jax.random.key(seed), 99))
+        figure(panels, os.path.join(FLAGS.out, f"poses_seed{seed}.png"),
+               f"conditional seed {seed}, epoch {cfg.epochs}: {FLAGS.recheck_samples} samples per pose, "
+               f"success per pose in the titles")
         evals = np.array([r["evaluations"][i] for r in curve])
         success = np.array([r["success"][i] for r in curve])
         rows.append(dict(seed=seed, success=float(success[-1]), success_min=float(curve[-1]["success_min"][i]),
@@ -225,6 +259,8 @@ def main(argv):
         return 2
     os.makedirs(FLAGS.out, exist_ok=True)
     log = lambda m: print(m, flush=True)  # noqa: E731
+    if FLAGS.policy:
+        return recheck_policy(FLAGS.policy, log)
     log(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
     result = dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), host=platform.node(),
                   date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), goal=FLAGS.goal,
@@ -235,6 +271,38 @@ def main(argv):
             result[name] = record
             _write(result)
     log(table(result))
+    return 0
+
+
+def recheck_policy(workdir: str, log) -> int:
+    """--policy: the re-check of a saved pose policy at the 100 held-out poses (``<out>/recheck.json``)."""
+    from experiments.sample import load_run
+    from flowps_jax import checkpoint as ckpt
+
+    try:
+        cfg, built, state = load_run(workdir, FLAGS.backend)
+    except (ckpt.CheckpointError, configs.ConfigError) as err:
+        print(f"grasp_pose.py: error: {err}", file=sys.stderr)
+        return 1
+    if cfg.target not in envs.GRASP_POSE_TARGET_NAMES:
+        print(f"grasp_pose.py: error: --policy needs a grasp pose policy; {workdir} trained {cfg.target!r}",
+              file=sys.stderr)
+        return 1
+    t0 = time.time()
+    re, panels = recheck(built, state, built.target.eval_contexts, jax.random.key(99))
+    figure(panels, os.path.join(FLAGS.out, "poses.png"),
+           f"{workdir} ({cfg.target}): {FLAGS.recheck_samples} samples per pose, success per pose in the titles")
+    policy, retry = np.asarray(re["policy_success"]), np.asarray(re["top_retry_success"])
+    result = dict(policy=workdir, target=cfg.target, device=jax.devices()[0].device_kind, date=time.strftime("%Y-%m-%d"),
+                  command=" ".join(sys.argv), backend=FLAGS.backend, recheck_samples=FLAGS.recheck_samples,
+                  top_k=FLAGS.top_k, retries=FLAGS.retries, retry_noise=FLAGS.retry_noise,
+                  policy_success_mean=float(policy.mean()), policy_success_min=float(policy.min()),
+                  top_retry_median=float(np.median(retry)), top_retry_min=float(retry.min()),
+                  wall_s=round(time.time() - t0, 1), **re)
+    write_json(os.path.join(FLAGS.out, "recheck.json"), result, indent=1, sort_keys=False, default=float)
+    log(f"{workdir} at {len(policy)} held-out poses: success of {FLAGS.recheck_samples} policy samples mean "
+        f"{policy.mean():.3f} (worst pose {policy.min():.3f}); top-{FLAGS.top_k} by surrogate x {FLAGS.retries} "
+        f"re-tries median {np.median(retry):.3f} (worst pose {retry.min():.3f}); {result['wall_s']} s")
     return 0
 
 

@@ -37,6 +37,7 @@ __all__ = [
     "plot_planar_postures",
     "plot_yaw_slices",
     "plot_yaw_modes",
+    "plot_pose_grasps",
     "plot_marginals",
     "plot_training_curves",
     "plot_image_grid",
@@ -313,6 +314,50 @@ def plot_training_curves(records: Sequence[Mapping[str, float]], path, *, keys: 
     if suptitle:
         fig.suptitle(suptitle)
     fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_pose_grasps(panels, path, *, half_size, suptitle: str | None = None, max_drawn: int = 60) -> str:
+    """Top view of grasps at several brick poses, one panel per pose.
+
+    panels: a sequence of (c, x7, success, title): c = (x, y, yaw) the brick's pose, x7 (N, 7)
+    grasp7 actions in the world frame, success (N,) bool; ``half_size`` the brick's (hx, hy)
+    half extents (m). Each panel draws the brick's footprint at c, every TCP (green: success,
+    red: failure) and, for the first ``max_drawn`` grasps, the line between the two pads
+    (the closing axis, the hand's y at its yaw) at the commanded opening + 8 mm, in a
+    6 x 6 cm window about the brick.
+    """
+    n = len(panels)
+    cols = min(n, 3)
+    rows = (n + cols - 1) // cols
+    fig = Figure(figsize=(3.2 * cols, 3.2 * rows + 0.4), dpi=100, layout="constrained")
+    hx, hy = float(half_size[0]), float(half_size[1])
+    corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy], [hx, hy]])
+    for k, (c, x7, success, title) in enumerate(panels):
+        ax = fig.add_subplot(rows, cols, k + 1)
+        c = np.asarray(c, np.float64)
+        x7 = np.asarray(x7, np.float64)
+        success = np.asarray(success, bool)
+        rot = np.array([[np.cos(c[2]), -np.sin(c[2])], [np.sin(c[2]), np.cos(c[2])]])
+        foot = corners @ rot.T + c[:2]
+        ax.fill(foot[:, 0], foot[:, 1], color="0.8", zorder=1)
+        ax.plot(foot[:, 0], foot[:, 1], color="0.4", linewidth=0.8, zorder=2)
+        for i in range(min(max_drawn, len(x7))):
+            half = 0.5 * x7[i, 6] + 0.004
+            d = half * np.array([-np.sin(x7[i, 5]), np.cos(x7[i, 5])])
+            ax.plot([x7[i, 0] - d[0], x7[i, 0] + d[0]], [x7[i, 1] - d[1], x7[i, 1] + d[1]],
+                    color="tab:green" if success[i] else "tab:red", linewidth=0.5, alpha=0.5, zorder=3)
+        ax.scatter(x7[~success, 0], x7[~success, 1], s=4, color="tab:red", zorder=4, label="failure")
+        ax.scatter(x7[success, 0], x7[success, 1], s=4, color="tab:green", zorder=5, label="success")
+        ax.set_xlim(c[0] - 0.03, c[0] + 0.03)
+        ax.set_ylim(c[1] - 0.03, c[1] + 0.03)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=6)
+        ax.set_title(title, fontsize=8)
+        if k == 0:
+            ax.legend(loc="upper left", fontsize=6, frameon=False)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=9)
     return _save(fig, path)
 
 

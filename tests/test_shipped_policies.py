@@ -113,3 +113,57 @@ def test_simulator_override_rejects_an_unknown_backend():
 
     with pytest.raises(configs.ConfigError, match="--simulator must be mjx or mujoco, got 'bullet'"):
         load_run(os.path.join(MODELS, SHIPPED[0]), "bullet")
+
+
+# The conditional policy shipped for every brick pose (models/grasp3_pose, trained on plain MuJoCo
+# on the 2-core CPU): at four of the 100 held-out poses its samples and its top-10 by surrogate grasp
+# (at 200 samples per pose its policy samples succeed 0.936 over the 100 poses, 0.885 at the worst);
+# its samples at the first held-out pose were recorded on that CPU, compared as grasp3's and grasp7's.
+POSE_DIR = os.path.join(MODELS, "grasp3_pose")
+POSE_IDX = (0, 25, 50, 75)
+POSE_MIN_POLICY = 0.8
+POSE_MIN_TOP10 = 0.85
+
+
+def _pose_samples(built, state, c, n, key):
+    import jax.numpy as jnp
+
+    e = built.target.features(jnp.asarray(c)[None])[0]
+    draw = jax.jit(lambda p, k: built.flow.sample_and_log_prob(p, k, n, context=e))
+    x, log_p = draw(state.flow_params, key)
+    z = jnp.concatenate([x, jnp.broadcast_to(e, (n, e.shape[-1]))], -1)
+    return np.asarray(x), np.asarray(log_p), np.asarray(jax.jit(_surrogate_of(built).apply)(state.sur_params, z))
+
+
+@pytest.mark.skipif(not os.path.isdir(POSE_DIR), reason="no shipped grasp pose policy in models/")
+def test_shipped_pose_policy_grasps_at_held_out_poses():
+    cfg, built, state = load_run(POSE_DIR, "mujoco")
+    assert cfg.target == "grasp3_pose"
+    contexts = built.target.eval_contexts[list(POSE_IDX)]
+    xs, tops = [], []
+    for j, c in enumerate(contexts):
+        x, log_p, f = _pose_samples(built, state, c, 256, jax.random.key(j))
+        assert np.all(np.isfinite(log_p))
+        xs.append(x)
+        tops.append(np.argsort(-f, kind="stable")[:10])
+    # every pose's 256 attempts in one plain-MuJoCo batch, each with its own brick pose
+    x7 = np.asarray(expand_grasp3(np.concatenate(xs)))
+    _, success, _ = reference_rollout(x7, c=np.repeat(contexts, 256, axis=0))
+    success = success.reshape(len(POSE_IDX), 256)
+    for j in range(len(POSE_IDX)):
+        c = np.round(contexts[j], 3)
+        assert success[j].mean() >= POSE_MIN_POLICY, f"pose {c}: policy samples succeeded {success[j].mean():.2f}"
+    # the top-10s pooled over the four poses (38 of 40 when recorded: 9 or 10 at each pose)
+    top10 = np.mean([success[j][top] for j, top in enumerate(tops)])
+    assert top10 >= POSE_MIN_TOP10, f"top-10 by surrogate at the four poses succeeded {top10:.2f}"
+
+
+@pytest.mark.skipif(not os.path.isdir(POSE_DIR), reason="no shipped grasp pose policy in models/")
+def test_shipped_pose_policy_reproduces_its_recorded_samples():
+    ref = np.load(REFERENCE)
+    _, built, state = load_run(POSE_DIR, "mujoco")
+    c = built.target.eval_contexts[0]
+    np.testing.assert_array_equal(c, ref["grasp3_pose_context"])
+    x, log_p, _ = _pose_samples(built, state, c, 4096, jax.random.key(0))
+    np.testing.assert_allclose(x[:256], ref["grasp3_pose_x"], rtol=0, atol=X_ATOL)
+    np.testing.assert_allclose(log_p[:256], ref["grasp3_pose_log_p"], rtol=0, atol=LOG_P_ATOL)
