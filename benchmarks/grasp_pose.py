@@ -60,8 +60,8 @@ flags.DEFINE_integer("hidden", 128, "width of the flow's conditioners (both runs
 flags.DEFINE_string("surrogate", "128,128", "surrogate hidden widths (both runs)")
 flags.DEFINE_integer("buffer", 512, "buffer size (both runs)")
 flags.DEFINE_integer("pretrain_steps", 1000, "pre-training steps to the uniform (both runs)")
-flags.DEFINE_string("flow_lr_decay", "", "start,length,factor: the flow's learning rate decay (both runs; "
-                    "TrainConfig.flow_lr_decay; default none)")
+flags.DEFINE_string("flow_lr_decay", "400,200,0.05", "start,length,factor: the flow's learning rate decay (both runs; "
+                    "TrainConfig.flow_lr_decay, in epochs; empty: none)")
 flags.DEFINE_integer("every", 100, "epochs between evaluations")
 flags.DEFINE_integer("eval_samples", 200, "policy samples per pose and evaluation")
 flags.DEFINE_integer("baseline_contexts", 5, "held-out poses with an unconditional run each (0: none)")
