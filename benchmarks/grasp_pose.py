@@ -199,7 +199,7 @@ def run_conditional(seeds, log):
 def run_baseline(num, log):
     cfg = run_config(False, FLAGS.baseline_epochs)
     built = configs.build(cfg)  # the unconditional flow, its TrainConfig and Hyper
-    pose_target = configs.build(run_config(True, FLAGS.baseline_epochs)).target
+    pose_target = envs.make_target(f"grasp{FLAGS.action}_pose", backend=FLAGS.backend)
     contexts = jnp.asarray(pose_target.eval_contexts[:num])
     tc = built.trainer.config
 
