@@ -135,9 +135,15 @@ def _pose_samples(built, state, c, n, key):
     return np.asarray(x), np.asarray(log_p), np.asarray(jax.jit(_surrogate_of(built).apply)(state.sur_params, z))
 
 
-@pytest.mark.skipif(not os.path.isdir(POSE_DIR), reason="no shipped grasp pose policy in models/")
-def test_shipped_pose_policy_grasps_at_held_out_poses():
-    cfg, built, state = load_run(POSE_DIR, "mujoco")
+@pytest.fixture(scope="module")
+def pose_run():
+    if not os.path.isdir(POSE_DIR):
+        pytest.skip("no shipped grasp pose policy in models/")
+    return load_run(POSE_DIR, "mujoco")
+
+
+def test_shipped_pose_policy_grasps_at_held_out_poses(pose_run):
+    cfg, built, state = pose_run
     assert cfg.target == "grasp3_pose"
     contexts = built.target.eval_contexts[list(POSE_IDX)]
     xs, tops = [], []
@@ -158,10 +164,9 @@ def test_shipped_pose_policy_grasps_at_held_out_poses():
     assert top10 >= POSE_MIN_TOP10, f"top-10 by surrogate at the four poses succeeded {top10:.2f}"
 
 
-@pytest.mark.skipif(not os.path.isdir(POSE_DIR), reason="no shipped grasp pose policy in models/")
-def test_shipped_pose_policy_reproduces_its_recorded_samples():
+def test_shipped_pose_policy_reproduces_its_recorded_samples(pose_run):
     ref = np.load(REFERENCE)
-    _, built, state = load_run(POSE_DIR, "mujoco")
+    _, built, state = pose_run
     c = built.target.eval_contexts[0]
     np.testing.assert_array_equal(c, ref["grasp3_pose_context"])
     x, log_p, _ = _pose_samples(built, state, c, 4096, jax.random.key(0))
