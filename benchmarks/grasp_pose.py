@@ -59,6 +59,11 @@ flags.DEFINE_float("decay_epochs", 300.0, "epochs of the alpha ramp 1.0 -> 0.5 (
 flags.DEFINE_integer("hidden", 128, "width of the flow's conditioners (both runs)")
 flags.DEFINE_string("surrogate", "128,128", "surrogate hidden widths (both runs)")
 flags.DEFINE_integer("buffer", 512, "buffer size (both runs)")
+flags.DEFINE_float("beta", 1.0, "M-projection weight (both runs)")
+flags.DEFINE_float("flow_lr", 1e-3, "the flow's learning rate (both runs)")
+flags.DEFINE_boolean("unscale", False, "the loss on the reward's own scale (both runs; models/grasp7 trains with it)")
+flags.DEFINE_string("target_kwargs", "", "GraspConfig fields for the reward, k=v,... (both runs; e.g. models/grasp7's "
+                    "success_low=0.0001,reward_l=0.009,reward_v=0.000025)")
 flags.DEFINE_integer("pretrain_steps", 1000, "pre-training steps to the uniform (both runs)")
 flags.DEFINE_string("flow_lr_decay", "400,200,0.05", "start,length,factor: the flow's learning rate decay (both runs; "
                     "TrainConfig.flow_lr_decay, in epochs; empty: none)")
@@ -94,7 +99,8 @@ def run_config(contextual: bool, epochs: int) -> configs.RunConfig:
     """The RunConfig of either run (the pose target, or the plain grasp for the baseline's flow)."""
     name = f"grasp{FLAGS.action}" + ("_pose" if contextual else "")
     return configs.validate(configs.RunConfig(
-        target=name, target_kwargs=dict(backend=FLAGS.backend), epochs=epochs, batch=FLAGS.batch,
+        target=name, target_kwargs={**dict(configs.parse_kwargs(FLAGS.target_kwargs)), "backend": FLAGS.backend},
+        epochs=epochs, batch=FLAGS.batch, beta=FLAGS.beta, flow_lr=FLAGS.flow_lr, unscale=FLAGS.unscale,
         decay_epochs=FLAGS.decay_epochs, alpha_start=1.0, alpha_end=0.5, pretrain_steps=FLAGS.pretrain_steps,
         hidden=FLAGS.hidden, surrogate_hidden=tuple(int(v) for v in FLAGS.surrogate.split(",")),
         buffer_size=FLAGS.buffer, flow_lr_decay=_lr_decay()))
@@ -199,7 +205,7 @@ def run_conditional(seeds, log):
 def run_baseline(num, log):
     cfg = run_config(False, FLAGS.baseline_epochs)
     built = configs.build(cfg)  # the unconditional flow, its TrainConfig and Hyper
-    pose_target = envs.make_target(f"grasp{FLAGS.action}_pose", backend=FLAGS.backend)
+    pose_target = configs.build(run_config(True, FLAGS.baseline_epochs)).target  # with --target_kwargs
     contexts = jnp.asarray(pose_target.eval_contexts[:num])
     tc = built.trainer.config
 

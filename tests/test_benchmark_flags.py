@@ -36,6 +36,8 @@ CASES = [
      "(the held-out poses), got 101"),
     ("benchmarks.grasp_pose", ["--flow_lr_decay=1,x"], "grasp_pose.py: error: --flow_lr_decay must be "
      "start,length,factor, got '1,x'"),
+    ("benchmarks.grasp_pose", ["--target_kwargs=reward_l"], "grasp_pose.py: error: --target_kwargs must be key=value "
+     "pairs, got 'reward_l'"),
     ("benchmarks.grasp_pose", ["--batch=7", "--buffer=0"], "grasp_pose.py: error: --buffer_size must be a positive "
      "integer, got 0"),
     ("benchmarks.surrogate_fit", ["--epochs=0"], "surrogate_fit.py: error: --epochs must be a positive integer, got 0"),

@@ -346,7 +346,8 @@ def test_planar_evaluate_on_hand_made_samples():
 
 def test_registry_names_and_errors():
     assert envs.TARGET_NAMES == ("gmm", "sparse_gmm", "gmm40", "planar", "planar_vips", "gmm_rot", "grasp3",
-                                 "grasp7", "grasp7_pose")
+                                 "grasp7", "grasp7_pose", "grasp3_pose")
+    assert envs.CONTEXTUAL_TARGET_NAMES == ("gmm_rot", "grasp7_pose", "grasp3_pose")
     with pytest.raises(ValueError, match="valid names: gmm, sparse_gmm"):
         envs.make_target("gmm8")
     with pytest.raises(ValueError, match="n_link"):
