@@ -25,10 +25,12 @@ Writes ``--out`` (default ``<workdir>/samples.npz``) with
 and beside it ``samples.png`` (the figure of the target, e.g. grasp3's 20 yaw slices) and, for
 grasps with ``--reevaluate``, ``yaw_modes.png`` (the successes' yaw, one colour per mode).
 
-A run on a contextual target (gmm_rot) samples p(x | c) at ``--context`` (required
-there: c's C numbers, comma-separated, e.g. the angle of gmm_rot); everything after the
-sampling (re-evaluation, rankings, the figure) is that of the plain target at c
-(``ContextualTarget.at``), and the npz holds ``context`` (C,) as well.
+A run on a contextual target (gmm_rot, grasp7_pose, grasp3_pose) samples p(x | c) at
+``--context`` (required there: c's C numbers, comma-separated, e.g. the angle of gmm_rot or the
+brick's x,y,yaw); everything after the sampling (re-evaluation, rankings, the figure) is that of
+the plain target at c (``ContextualTarget.at``: for a grasp pose target the simulation with the
+brick at c, and the yaw modes, start classes and renderings of the grasps relative to the
+brick), and the npz holds ``context`` (C,) as well.
 
 With ``--top_k`` K (and ``--reevaluate``) two rankings of the N samples are compared:
 
