@@ -296,6 +296,19 @@ def test_grasp3_pose_is_grasp7_pose_with_grasp3s_fixed_height_tilt_and_gap():
     _, success, info = target.info["reference"](x3, c)
     np.testing.assert_array_equal(success, EXPECTED_SUCCESS[rows])
     np.testing.assert_array_equal(info["start_penetration"], EXPECTED_PENETRATION[rows])
+    # the plain target at one pose: its rollout is the pose rollout at c, and to_default_pose moves
+    # the grasps back with the brick, so start_classes reads them as the rollout's start test does
+    for i, row in enumerate(rows):
+        at = target.at(c[i])
+        _, ok_at, info_at = at.info["rollout"](at.info["to_grasp7"](x3[i:i + 1]))
+        assert bool(ok_at[0]) == EXPECTED_SUCCESS[row]
+        rel = np.asarray(at.info["to_default_pose"](x3[i:i + 1]))
+        d = rel - RELATIVE[row:row + 1]
+        d[:, 5] = np.mod(d[:, 5] + PI, 2 * PI) - PI  # yaw up to a whole turn
+        np.testing.assert_allclose(d, 0.0, atol=1e-5)
+        start = grasp.start_classes(rel)
+        assert bool(start["floor"][0] | start["brick"][0]) == bool(info_at["start_penetration"][0]) == \
+            EXPECTED_PENETRATION[row]
     at_first = np.asarray(gm.actions_at_pose(RELATIVE[[0, 4, 3]], c[[0, 0, 0]]), np.float32)[:, [0, 1, 5]]
     metrics = target.evaluate(jax.random.key(0), at_first, c[0])  # three grasps at the first row's pose
     assert float(metrics["success_rate"]) == pytest.approx(2 / 3)

@@ -172,3 +172,22 @@ def test_shipped_pose_policy_reproduces_its_recorded_samples(pose_run):
     x, log_p, _ = _pose_samples(built, state, c, 4096, jax.random.key(0))
     np.testing.assert_allclose(x[:256], ref["grasp3_pose_x"], rtol=0, atol=X_ATOL)
     np.testing.assert_allclose(log_p[:256], ref["grasp3_pose_log_p"], rtol=0, atol=LOG_P_ATOL)
+
+
+def test_sample_script_rechecks_the_pose_policy_at_one_pose(tmp_path, pose_run):
+    from experiments.sample import sample
+
+    out = tmp_path / "s.npz"
+    lines = []
+    arrays = sample(POSE_DIR, num_samples=200, out=str(out), reevaluate=True, top_k=3, retries=2,
+                    simulator="mujoco", eval_batch=200, context="0.62,-0.03,1.2", log=lines.append)
+    np.testing.assert_allclose(arrays["context"], [0.62, -0.03, 1.2], rtol=1e-6)
+    assert arrays["success"].shape == (200,) and arrays["success"].mean() >= 0.8
+    assert arrays["top_surrogate_retry_success"].shape == (3,)
+    assert np.all(np.isfinite(arrays["top_surrogate_retry_success"]))
+    # start classes read the grasp on the brick at c: a start in penetration never succeeds,
+    # and the on-brick grasps of this policy do not start in the floor
+    start = arrays["start_floor"] | arrays["start_brick"]
+    assert not (start & arrays["success"]).any() and start.mean() < 0.1
+    assert int(arrays["num_yaw_modes"]) >= 1 and (tmp_path / "yaw_modes.png").exists()
+    assert any(l.startswith("re-evaluated 200 samples") and "success rate" in l for l in lines)
