@@ -47,6 +47,7 @@ import numpy as np
 from absl import app, flags
 
 import envs
+from benchmarks.curves import chunks, first_meeting, float_tuple
 from experiments import configs
 from experiments.records import write_json
 from flowps_jax.flows import make_flow
@@ -96,19 +97,6 @@ flags.DEFINE_boolean("quick", False, "CPU check: 500 epochs of 500 for both runs
 GOAL_COVERAGE, GOAL_PRECISION = 1.0, 0.9
 
 
-def _float_tuple(name: str, form: str):
-    """The comma-separated numbers of string flag ``name`` as a tuple of floats (None when it is
-    empty); ConfigError naming ``form`` (e.g. "w0,epochs") when one is not a number. The
-    ranges are checked where the tuple lands, in ``configs.validate``."""
-    text = FLAGS[name].value
-    if not text.strip():
-        return None
-    try:
-        return tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise configs.ConfigError(f"--{name} must be {form}, got {text!r}") from None
-
-
 def _cond_config(quick: bool) -> configs.RunConfig:
     """The conditional run's RunConfig: the main job's algorithm settings with a wider flow,
     surrogate and buffer (the pairs spread over the context circle)."""
@@ -121,8 +109,8 @@ def _cond_config(quick: bool) -> configs.RunConfig:
                     surrogate_hidden=tuple(int(v) for v in FLAGS.cond_surrogate.split(",")),
                     buffer_size=FLAGS.cond_buffer)
     p_c = configs.pc_of_radius(FLAGS.cond_radius)
-    curriculum = _float_tuple("cond_curriculum", "w0,epochs")
-    ramp = _float_tuple("cond_beta_ramp", "f0,length")
+    curriculum = float_tuple("cond_curriculum", FLAGS.cond_curriculum, "w0,epochs")
+    ramp = float_tuple("cond_beta_ramp", FLAGS.cond_beta_ramp, "f0,length")
     return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
                             beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions,
                             inner_iters=FLAGS.cond_inner_iters, flow_steps=FLAGS.cond_flow_steps,
@@ -132,20 +120,6 @@ def _cond_config(quick: bool) -> configs.RunConfig:
 
 def _meets(cov, prec):
     return (np.asarray(cov) >= GOAL_COVERAGE - 1e-6) & (np.asarray(prec) >= GOAL_PRECISION)
-
-
-def _first(evals, ok):
-    """Evaluations at the first record that meets the goal (None if none does)."""
-    idx = np.flatnonzero(ok)
-    return int(evals[idx[0]]) if idx.size else None
-
-
-def _chunks(total, every):
-    done = 0
-    while done < total:
-        n = min(every, total - done)
-        done += n
-        yield n, done
 
 
 def run_conditional(cfg: configs.RunConfig, seeds, every, eval_samples, log, name="conditional"):
@@ -161,7 +135,7 @@ def run_conditional(cfg: configs.RunConfig, seeds, every, eval_samples, log, nam
     chunk = jax.jit(jax.vmap(trainer.run_chunk, (0, None)), static_argnums=1)
     evaluate = jax.jit(jax.vmap(trainer.evaluate, (0, 0, None)), static_argnums=2)
     curve = []
-    for n, done in _chunks(cfg.epochs, every):
+    for n, done in chunks(cfg.epochs, every):
         states, _ = chunk(states, n)
         ev = jax.device_get(evaluate(states, jax.vmap(lambda k: jax.random.fold_in(k, 1))(states.key), eval_samples))
         rec = dict(epoch=done, evaluations=np.asarray(states.num_evaluations).tolist(),
@@ -189,8 +163,8 @@ def run_conditional(cfg: configs.RunConfig, seeds, every, eval_samples, log, nam
                          contexts_meeting_goal=int(np.sum(_meets(curve[-1]["coverage_per_context"][i],
                                                                  curve[-1]["precision_per_context"][i]))),
                          evaluations=int(evals[-1]),
-                         evaluations_to_goal_mean=_first(evals, _meets(cov, prec)),
-                         evaluations_to_goal_every_context=_first(evals, _meets(cov_min, prec_min))))
+                         evaluations_to_goal_mean=first_meeting(evals, _meets(cov, prec)),
+                         evaluations_to_goal_every_context=first_meeting(evals, _meets(cov_min, prec_min))))
     return rows, curve, time.time() - t0
 
 
@@ -213,7 +187,7 @@ def run_baseline(cond_cfg: configs.RunConfig, num, epochs, every, eval_samples, 
     chunk = jax.jit(jax.vmap(lambda c, s, n: trainer_at(c).run_chunk(s, n)[0], (0, 0, None)), static_argnums=2)
     evaluate = jax.jit(jax.vmap(lambda c, s: trainer_at(c).evaluate(s, jax.random.fold_in(s.key, 1), eval_samples)))
     curve = []
-    for n, done in _chunks(epochs, every):
+    for n, done in chunks(epochs, every):
         states = chunk(contexts, states, n)
         ev = jax.device_get(evaluate(contexts, states))
         curve.append(dict(epoch=done, evaluations=np.asarray(states.num_evaluations).tolist(),
@@ -227,7 +201,7 @@ def run_baseline(cond_cfg: configs.RunConfig, num, epochs, every, eval_samples, 
         cov = np.array([r["coverage"][j] for r in curve])
         prec = np.array([r["precision"][j] for r in curve])
         rows.append(dict(context=float(contexts[j, 0]), coverage=cov[-1], precision=prec[-1],
-                         evaluations_to_goal=_first(evals, _meets(cov, prec))))
+                         evaluations_to_goal=first_meeting(evals, _meets(cov, prec))))
     return rows, curve, time.time() - t0, cfg
 
 

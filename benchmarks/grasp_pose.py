@@ -42,9 +42,10 @@ import numpy as np
 from absl import app, flags
 
 import envs
+from benchmarks.curves import chunks, first_meeting, float_tuple
 from experiments import configs
 from experiments.records import write_json
-from experiments.sample import _surrogate_of, retry_outcomes, success_fn
+from experiments.sample import _surrogate_of, retry_outcomes, success_fn, surrogate_scores
 from flowps_jax.train import make_trainer
 
 FLAGS = flags.FLAGS
@@ -81,20 +82,6 @@ flags.DEFINE_string("policy", "", "re-check a trained pose policy instead (a run
                     "its success and top-k re-tries at the 100 held-out poses, and poses.png; no training")
 
 
-def _chunks(total, every):
-    done = 0
-    while done < total:
-        n = min(every, total - done)
-        done += n
-        yield n, done
-
-
-def _first(evaluations, ok):
-    """Attempts at the first record that meets the goal (None if none does)."""
-    idx = np.flatnonzero(ok)
-    return int(evaluations[idx[0]]) if idx.size else None
-
-
 def run_config(contextual: bool, epochs: int) -> configs.RunConfig:
     """The RunConfig of either run (the pose target, or the plain grasp for the baseline's flow)."""
     name = f"grasp{FLAGS.action}" + ("_pose" if contextual else "")
@@ -103,17 +90,8 @@ def run_config(contextual: bool, epochs: int) -> configs.RunConfig:
         epochs=epochs, batch=FLAGS.batch, beta=FLAGS.beta, flow_lr=FLAGS.flow_lr, unscale=FLAGS.unscale,
         decay_epochs=FLAGS.decay_epochs, alpha_start=1.0, alpha_end=0.5, pretrain_steps=FLAGS.pretrain_steps,
         hidden=FLAGS.hidden, surrogate_hidden=tuple(int(v) for v in FLAGS.surrogate.split(",")),
-        buffer_size=FLAGS.buffer, flow_lr_decay=_lr_decay()))
-
-
-def _lr_decay():
-    text = FLAGS.flow_lr_decay.strip()
-    if not text:
-        return None
-    try:
-        return tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise configs.ConfigError(f"--flow_lr_decay must be start,length,factor, got {text!r}") from None
+        buffer_size=FLAGS.buffer,
+        flow_lr_decay=float_tuple("flow_lr_decay", FLAGS.flow_lr_decay, "start,length,factor")))
 
 
 def recheck(built, state, contexts, key) -> tuple[dict, list]:
@@ -126,7 +104,7 @@ def recheck(built, state, contexts, key) -> tuple[dict, list]:
     @jax.jit
     def draw(params, sur_params, scale, e, k):
         x, _ = flow.sample_and_log_prob(params, k, n, context=e)
-        f = scale * sur.apply(sur_params, jnp.concatenate([x, jnp.broadcast_to(e, (n, e.shape[-1]))], -1))
+        f = surrogate_scores(sur, sur_params, scale, x, e)
         return x, f
 
     policy, retry, panels = [], [], []
@@ -167,7 +145,7 @@ def run_conditional(seeds, log):
     chunk = jax.jit(jax.vmap(trainer.run_chunk, (0, None)), static_argnums=1)
     evaluate = jax.jit(jax.vmap(trainer.evaluate, (0, 0, None)), static_argnums=2)
     curve = []
-    for n, done in _chunks(cfg.epochs, FLAGS.every):
+    for n, done in chunks(cfg.epochs, FLAGS.every):
         states, _ = chunk(states, n)
         ev = jax.device_get(evaluate(states, jax.vmap(lambda k: jax.random.fold_in(k, 1))(states.key),
                                      FLAGS.eval_samples))
@@ -191,7 +169,7 @@ def run_conditional(seeds, log):
         evals = np.array([r["evaluations"][i] for r in curve])
         success = np.array([r["success"][i] for r in curve])
         rows.append(dict(seed=seed, success=float(success[-1]), success_min=float(curve[-1]["success_min"][i]),
-                         evaluations=int(evals[-1]), evaluations_to_goal=_first(evals, success >= FLAGS.goal),
+                         evaluations=int(evals[-1]), evaluations_to_goal=first_meeting(evals, success >= FLAGS.goal),
                          recheck_policy_success_mean=float(np.mean(re["policy_success"])),
                          recheck_top_retry_median=float(np.median(re["top_retry_success"])),
                          recheck_top_retry_min=float(np.min(re["top_retry_success"])),
@@ -205,7 +183,8 @@ def run_conditional(seeds, log):
 def run_baseline(num, log):
     cfg = run_config(False, FLAGS.baseline_epochs)
     built = configs.build(cfg)  # the unconditional flow, its TrainConfig and Hyper
-    pose_target = configs.build(run_config(True, FLAGS.baseline_epochs)).target  # with --target_kwargs
+    pose_cfg = run_config(True, FLAGS.baseline_epochs)
+    pose_target = envs.make_target(pose_cfg.target, **dict(pose_cfg.target_kwargs))  # with --target_kwargs
     contexts = jnp.asarray(pose_target.eval_contexts[:num])
     tc = built.trainer.config
 
@@ -219,7 +198,7 @@ def run_baseline(num, log):
     evaluate = jax.jit(jax.vmap(lambda c, s: trainer_at(c).evaluate(s, jax.random.fold_in(s.key, 1),
                                                                     FLAGS.eval_samples)))
     curve = []
-    for n, done in _chunks(cfg.epochs, FLAGS.every):
+    for n, done in chunks(cfg.epochs, FLAGS.every):
         states = chunk(contexts, states, n)
         ev = jax.device_get(evaluate(contexts, states))
         curve.append(dict(epoch=done, evaluations=np.asarray(states.num_evaluations).tolist(),
@@ -231,7 +210,7 @@ def run_baseline(num, log):
         evals = np.array([r["evaluations"][j] for r in curve])
         success = np.array([r["success"][j] for r in curve])
         rows.append(dict(context=np.asarray(contexts[j]).tolist(), success=float(success[-1]),
-                         evaluations_to_goal=_first(evals, success >= FLAGS.goal)))
+                         evaluations_to_goal=first_meeting(evals, success >= FLAGS.goal)))
     yield dict(config=cfg.to_dict(), curve=curve, rows=rows, wall_s=round(time.time() - t0, 1))
 
 

@@ -56,6 +56,7 @@ import numpy as np
 from absl import app, flags
 
 import envs
+from benchmarks.curves import chunks
 from experiments.records import write_json
 from flowps_jax import sweep as sweep_lib
 from flowps_jax.buffer import pc_from_radius, radius_from_pc
@@ -393,14 +394,6 @@ def _scaled(values: Mapping[str, Any], scale: float) -> dict:
     return {k: (float(round(v * scale)) if k in _EPOCH_FIELDS else v) for k, v in values.items()}
 
 
-def _chunks(total: int, every: int):
-    done = 0
-    while done < total:
-        size = min(every, total - done)
-        done += size
-        yield size, done
-
-
 def _finite_mean(values: np.ndarray) -> float:
     """The mean of the finite values (NaN, without numpy's empty-slice warning, when there are none)."""
     finite = values[np.isfinite(values)]
@@ -454,7 +447,7 @@ def run_program(exp: Experiment, variant: Variant, *, epochs: int, batch: int, s
     states = jax.block_until_ready(runner.init(keys, hypers))
     t_init = time.perf_counter() - t0
     curves, t_train, t_first = [], 0.0, None
-    for size, done in _chunks(epochs, eval_every):
+    for size, done in chunks(epochs, eval_every):
         t1 = time.perf_counter()
         states, metrics = runner.run_chunk(states, size)
         states = jax.block_until_ready(states)

@@ -56,6 +56,7 @@ how many of the failed re-tries of the all-dimensions noise start in the floor o
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
@@ -69,7 +70,7 @@ import envs
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
 
-__all__ = ["load_run", "success_fn", "parse_context", "importance_ranking", "retry_success", "sample", "main"]
+__all__ = ["load_run", "surrogate_scores", "success_fn", "parse_context", "importance_ranking", "retry_success", "sample", "main"]
 
 
 def load_run(workdir: str, simulator: str | None = None):
@@ -129,6 +130,14 @@ def _surrogate_of(built):
         high = np.concatenate([high, np.asarray(t.feature_high, np.float32)])
     return make_surrogate(len(low), hidden=tc.surrogate_hidden, activation=tc.surrogate_activation,
                           low=low, high=high)
+
+
+def surrogate_scores(sur, sur_params, scale, x, features=None):
+    """s·f(x) (N,) of samples x (N, D), the surrogate in the units of r; for a contextual run
+    s·f(x, e) at one context's features e (E,), the surrogate's input being (x_n, e) per row."""
+    if features is not None:
+        x = jnp.concatenate([x, jnp.broadcast_to(features, x.shape[:1] + features.shape[-1:])], -1)
+    return scale * sur.apply(sur_params, x)
 
 
 def parse_context(text, target) -> np.ndarray | None:
@@ -336,9 +345,8 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         x, log_p = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, key, num_samples)
     else:
         x, log_p = jax.jit(lambda p, k: flow.sample_and_log_prob(p, k, num_samples, **flow_kw))(params, key)
-    sur = _surrogate_of(built)
-    z = x if c is None else jnp.concatenate([x, jnp.broadcast_to(features, (num_samples, features.shape[-1]))], -1)
-    s_f = jax.jit(lambda p, y: state.reward_scale * sur.apply(p, y))(state.sur_params, z)
+    s_f = jax.jit(functools.partial(surrogate_scores, _surrogate_of(built)))(
+        state.sur_params, state.reward_scale, x, None if c is None else features[0])
     arrays = dict(x=np.asarray(x), log_prob=np.asarray(log_p), surrogate=np.asarray(s_f))
     if c is not None:
         arrays["context"] = c

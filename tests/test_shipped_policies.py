@@ -16,7 +16,7 @@ import pytest
 
 import envs
 from envs.grasp import expand_grasp3, reference_rollout
-from experiments.sample import _surrogate_of, load_run
+from experiments.sample import _surrogate_of, load_run, surrogate_scores
 
 MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
 SHIPPED = [name for name in envs.GRASP_TARGET_NAMES if os.path.isdir(os.path.join(MODELS, name))]
@@ -131,8 +131,8 @@ def _pose_samples(built, state, c, n, key):
     e = built.target.features(jnp.asarray(c)[None])[0]
     draw = jax.jit(lambda p, k: built.flow.sample_and_log_prob(p, k, n, context=e))
     x, log_p = draw(state.flow_params, key)
-    z = jnp.concatenate([x, jnp.broadcast_to(e, (n, e.shape[-1]))], -1)
-    return np.asarray(x), np.asarray(log_p), np.asarray(jax.jit(_surrogate_of(built).apply)(state.sur_params, z))
+    f = jax.jit(lambda p, y: surrogate_scores(_surrogate_of(built), p, 1.0, y, e))(state.sur_params, x)
+    return np.asarray(x), np.asarray(log_p), np.asarray(f)
 
 
 @pytest.fixture(scope="module")
