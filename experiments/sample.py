@@ -47,6 +47,13 @@ the success rates go into the npz (``top_surrogate_*``, ``top_debiased_*``) and 
 (``envs.grasp.render_attempt``: placed, closed, lifted) into ``top_surrogate_attempts.png``
 and ``top_debiased_attempts.png``, one row per sample (thesis Fig. 6.11, Appendix B).
 
+``--smoothed_ranking`` K adds a third ranking, by the surrogate smoothed over the re-try noise:
+s̄(x) = (1/K) Σ_k s·f(clip(x + ε_k)), ε_k ~ N(0, diag((retry_noise · box width)²)), a Monte Carlo
+estimate of the surrogate's expected value where the sample is executed with that pose error
+(``smoothed_surrogate`` (N,), ``top_smoothed_idx``, ``top_smoothed_retry_success``; its own table in
+``ranking.md``). A sample on a narrow ridge of f, whose neighbours the surrogate expects to
+fail, falls behind one on a plateau; no simulation is spent on it.
+
 ``--retry_by_dim`` says which dimensions the top K by surrogate are fragile in: each is
 re-tried ``--retries`` times more per dimension d with the noise in d alone
 (``top_surrogate_retry_by_dim`` (D,), the mean success per noisy dimension); for grasps also
@@ -70,7 +77,7 @@ import envs
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
 
-__all__ = ["load_run", "surrogate_scores", "success_fn", "parse_context", "importance_ranking", "retry_success", "sample", "main"]
+__all__ = ["load_run", "surrogate_scores", "smoothed_scores", "success_fn", "parse_context", "importance_ranking", "retry_success", "sample", "main"]
 
 
 def load_run(workdir: str, simulator: str | None = None):
@@ -138,6 +145,23 @@ def surrogate_scores(sur, sur_params, scale, x, features=None):
     if features is not None:
         x = jnp.concatenate([x, jnp.broadcast_to(features, x.shape[:1] + features.shape[-1:])], -1)
     return scale * sur.apply(sur_params, x)
+
+
+def smoothed_scores(score: Callable, x: np.ndarray, low, high, *, noise: float, copies: int,
+                    seed: int) -> np.ndarray:
+    """s̄(x_n) = (1/K) Σ_k score(clip(x_n + ε_nk, low, high)) (N,) for x (N, D), K = ``copies``.
+
+    ε_nk ~ N(0, diag((noise · (high − low))²)) is the re-try noise of ``retry_outcomes``, so s̄
+    estimates the score's expected value under the pose error the re-tries model. ``score``
+    maps (N, D) -> (N,) and is called K times on arrays of the same shape (one compile).
+    """
+    rng = np.random.default_rng([seed, 5])  # its own stream, apart from the re-tries' seeds
+    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+    total = np.zeros(x.shape[0], np.float64)
+    for _ in range(copies):
+        eps = rng.normal(size=x.shape).astype(np.float32) * noise * (high - low)
+        total += np.asarray(score(jnp.asarray(np.clip(x + eps, low, high))), np.float64)
+    return (total / copies).astype(np.float32)
 
 
 def parse_context(text, target) -> np.ndarray | None:
@@ -294,6 +318,15 @@ def _retry_by_dim(target, succ, x_top, trials, ok, *, retries, noise, seed, batc
     return out
 
 
+def _smoothed_md(rows, copies: int) -> str:
+    lines = [f"By the surrogate smoothed over the re-try noise ({copies} noisy copies per sample):", "",
+             "| rank | idx | smoothed s·f | s·f(x) | r(x) | success | retry rate |", "|" + "---|" * 7]
+    for i, a in enumerate(rows):
+        lines.append(f"| {i + 1} | {a['idx']} | {a['smoothed']:.3f} | {a['surrogate']:.3f} | {a['reward']:.3f} | "
+                     f"{a['success']} | {a['retry']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _ranking_md(rows_a, rows_b) -> str:
     head = "| rank | by surrogate: idx | s·f(x) | r(x) | success | retry rate | de-biased: idx | count | r(x) | " \
            "success | retry rate |"
@@ -308,7 +341,7 @@ def _ranking_md(rows_a, rows_b) -> str:
 def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, reevaluate: bool = False,
            top_k: int = 0, retries: int = 10, retry_noise: float = 0.01, render: bool = False, seed: int = 0,
            eval_batch: int = 500, simulator: str | None = None, context=None, retry_by_dim: bool = False,
-           log: Callable[[str], None] = print) -> dict:
+           smoothed_ranking: int = 0, log: Callable[[str], None] = print) -> dict:
     """Samples (and re-evaluates, ranks, renders) the policy of ``workdir``; returns the npz arrays."""
     for name, v in (("num_samples", num_samples), ("retries", retries), ("eval_batch", eval_batch)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -321,6 +354,11 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         raise configs.ConfigError("--render needs --top_k")
     if retry_by_dim and not top_k:
         raise configs.ConfigError("--retry_by_dim needs --top_k")
+    if isinstance(smoothed_ranking, bool) or not isinstance(smoothed_ranking, (int, np.integer)) \
+            or smoothed_ranking < 0:
+        raise configs.ConfigError(f"--smoothed_ranking must be an integer >= 0, got {smoothed_ranking!r}")
+    if smoothed_ranking and not top_k:
+        raise configs.ConfigError("--smoothed_ranking needs --top_k")
     if not (np.isfinite(retry_noise) and retry_noise >= 0):
         raise configs.ConfigError(f"--retry_noise must be >= 0, got {retry_noise!r}")
     from flowps_jax import plotting  # matplotlib only once there is something to draw
@@ -345,9 +383,9 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         x, log_p = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, key, num_samples)
     else:
         x, log_p = jax.jit(lambda p, k: flow.sample_and_log_prob(p, k, num_samples, **flow_kw))(params, key)
-    s_f = jax.jit(functools.partial(surrogate_scores, _surrogate_of(built)))(
-        state.sur_params, state.reward_scale, x, None if c is None else features[0])
-    arrays = dict(x=np.asarray(x), log_prob=np.asarray(log_p), surrogate=np.asarray(s_f))
+    score = jax.jit(functools.partial(surrogate_scores, _surrogate_of(built), state.sur_params, state.reward_scale,
+                                      features=None if c is None else features[0]))
+    arrays = dict(x=np.asarray(x), log_prob=np.asarray(log_p), surrogate=np.asarray(score(x)))
     if c is not None:
         arrays["context"] = c
     x_np = arrays["x"]
@@ -386,8 +424,14 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         by_deb = order[:top_k]
         arrays.update(top_surrogate_idx=by_sur, top_debiased_idx=by_deb, resample_counts=counts,
                       importance_ess=np.float32(ess))
+        rankings = [("surrogate", by_sur), ("debiased", by_deb)]
+        if smoothed_ranking:
+            arrays["smoothed_surrogate"] = smoothed_scores(score, x_np, target.low, target.high, noise=retry_noise,
+                                                           copies=smoothed_ranking, seed=seed)
+            arrays["top_smoothed_idx"] = np.argsort(-arrays["smoothed_surrogate"], kind="stable")[:top_k]
+            rankings.append(("smoothed", arrays["top_smoothed_idx"]))
         rows = {}
-        for name, idx in (("surrogate", by_sur), ("debiased", by_deb)):
+        for name, idx in rankings:
             if succ is not None:
                 trials, ok = retry_outcomes(succ, x_np[idx], target.low, target.high, retries=retries,
                                             noise=retry_noise, seed=seed + 1, batch=batch)
@@ -400,15 +444,21 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
                 rate = np.full(top_k, np.nan)
             rows[name] = [dict(idx=int(i), surrogate=float(arrays["surrogate"][i]), reward=float(arrays["reward"][i]),
                                success=bool(arrays["success"][i]) if "success" in arrays else "-",
-                               count=int(counts[i]), retry=float(r)) for i, r in zip(idx, rate)]
+                               count=int(counts[i]), retry=float(r),
+                               smoothed=float(arrays.get("smoothed_surrogate", arrays["surrogate"])[i]))
+                          for i, r in zip(idx, rate)]
         table = _ranking_md(rows["surrogate"], rows["debiased"])
+        if smoothed_ranking:
+            table += "\n" + _smoothed_md(rows["smoothed"], smoothed_ranking)
         with open(os.path.join(out_dir, "ranking.md"), "w") as fh:
             fh.write(f"Top {top_k} of {num_samples} samples of {workdir}; retries {retries}, noise {retry_noise} x box "
                      f"width; importance ESS {ess:.1f}\n\n" + table)
         log(table.rstrip())
         if succ is not None:
             log(f"retry success, top {top_k} by surrogate: {arrays['top_surrogate_retry_success'].mean():.3f}; "
-                f"de-biased: {arrays['top_debiased_retry_success'].mean():.3f}")
+                f"de-biased: {arrays['top_debiased_retry_success'].mean():.3f}" + (
+                    f"; by smoothed surrogate: {arrays['top_smoothed_retry_success'].mean():.3f}"
+                    if smoothed_ranking else ""))
 
     tmp = out + ".tmp.npz"
     np.savez(tmp, **arrays)
@@ -418,14 +468,14 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
                          os.path.join(out_dir, "samples.png"), alpha=float(cfg.alpha_end),
                          policy_reward=arrays.get("reward"), suptitle=f"{workdir}: {num_samples} samples")
     if render:
-        for ranking in ("surrogate", "debiased"):
+        for ranking in ("surrogate", "debiased") + (("smoothed",) if smoothed_ranking else ()):
             _render(target, x_np, arrays, out_dir, ranking)
     log(f"wrote {out}")
     return arrays
 
 
 def _render(target, x: np.ndarray, arrays: dict, out_dir: str, ranking: str) -> str:
-    """Renders the top-k of ``ranking`` ("surrogate" or "debiased") into top_<ranking>_attempts.png."""
+    """Renders the top-k of ``ranking`` ("surrogate", "debiased" or "smoothed") into top_<ranking>_attempts.png."""
     from envs.grasp import render_attempt
     from flowps_jax import plotting
 
@@ -456,7 +506,8 @@ def main(argv) -> int:
             raise configs.ConfigError("--workdir is required (a run's work directory or a folder in models/)")
         sample(fv.workdir, num_samples=fv.num_samples, out=fv.out, reevaluate=fv.reevaluate, top_k=fv.top_k,
                retries=fv.retries, retry_noise=fv.retry_noise, render=fv.render, seed=fv.seed,
-               simulator=fv.simulator or None, context=fv.context, retry_by_dim=fv.retry_by_dim)
+               simulator=fv.simulator or None, context=fv.context, retry_by_dim=fv.retry_by_dim,
+               smoothed_ranking=fv.smoothed_ranking)
     except configs.ConfigError as err:
         print(f"sample.py: error: {err}", file=sys.stderr)
         return 2
@@ -478,6 +529,9 @@ def _define_flags() -> None:
     flags.DEFINE_float("retry_noise", 0.01, "re-try noise: standard deviation as a share of the box width")
     flags.DEFINE_boolean("retry_by_dim", False, "also re-try the top-k by surrogate with the noise in one dimension "
                          "at a time (which dimensions they are fragile in; grasps: where failed re-tries start)")
+    flags.DEFINE_integer("smoothed_ranking", 0, "also rank by the surrogate averaged over this many copies of each "
+                         "sample under the re-try noise (its expected value under that pose error; needs --top_k; "
+                         "0: off)")
     flags.DEFINE_boolean("render", False, "render the top-k attempts by surrogate (grasp targets)")
     flags.DEFINE_integer("seed", 0, "seed of the samples")
     flags.DEFINE_string("context", None, "contextual targets (gmm_rot): the context c to sample p(x | c) at, "

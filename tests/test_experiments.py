@@ -200,6 +200,10 @@ def test_bad_input_is_a_one_line_error_and_writes_nothing(baseline, train_lines,
         sample_mod.sample(str(baseline), num_samples=8, top_k=2)
     with pytest.raises(configs.ConfigError, match="--retry_by_dim needs --top_k"):
         sample_mod.sample(str(baseline), num_samples=8, reevaluate=True, retry_by_dim=True)
+    with pytest.raises(configs.ConfigError, match="--smoothed_ranking needs --top_k"):
+        sample_mod.sample(str(baseline), num_samples=8, reevaluate=True, smoothed_ranking=4)
+    with pytest.raises(configs.ConfigError, match="--smoothed_ranking must be an integer >= 0, got -1"):
+        sample_mod.sample(str(baseline), num_samples=8, reevaluate=True, top_k=2, smoothed_ranking=-1)
 
 
 def test_sample_from_a_run(baseline, tmp_path):
@@ -346,6 +350,35 @@ def test_success_of_planar_matches_numpy_kinematics():
     close = np.abs(np.linalg.norm(tip - np.array([2.0, 0.0]), axis=-1) - 0.3) < 1e-5
     np.testing.assert_array_equal(got[~close], want[~close])
     assert want.any() and not want.all()
+
+
+def test_smoothed_scores_against_closed_forms():
+    """The surrogate smoothed over the re-try noise: E[f(clip(x + ε))], ε ~ N(0, (noise·w)²) per dimension."""
+    low, high = np.array([-10.0, -20.0, 0.0], np.float32), np.array([10.0, 20.0, 1.0], np.float32)
+    sd = 0.01 * (high - low)
+    m = np.array([0.5, -1.0, 0.5], np.float32)
+    calls = []
+
+    def quad(x):  # f(x) = -|x - m|^2: E f(x + ε) = f(x) - Σ sd², where the box does not clip
+        calls.append(x.shape)
+        return -jnp.sum((x - m) ** 2, axis=-1)
+
+    x = np.stack([m, m + np.array([1.0, 2.0, 0.0], np.float32)])
+    got = sample_mod.smoothed_scores(quad, x, low, high, noise=0.01, copies=4000, seed=3)
+    want = -np.sum((x[:, :2] - m[:2]) ** 2, axis=-1) - np.sum(sd[:2] ** 2)  # x2 = 0.5: 50 sd from its bounds
+    want = want - sd[2] ** 2
+    np.testing.assert_allclose(got, want, rtol=0.03)
+    assert calls == [(2, 3)] * 4000  # one call per copy, one shape
+    # at the upper bound the box clips: E[x0 + min(ε0, 0)] = high0 - sd0 / sqrt(2π)
+    edge = np.array([[10.0, 0.0, 0.5]], np.float32)
+    got = sample_mod.smoothed_scores(lambda y: y[:, 0], edge, low, high, noise=0.01, copies=20000, seed=0)
+    np.testing.assert_allclose(got, 10.0 - sd[0] / np.sqrt(2 * np.pi), atol=0.003)
+    # no noise: the surrogate itself; the same seed: the same draws
+    np.testing.assert_allclose(sample_mod.smoothed_scores(quad, x, low, high, noise=0.0, copies=3, seed=0),
+                               np.asarray(quad(x)), rtol=1e-6)
+    a = sample_mod.smoothed_scores(quad, x, low, high, noise=0.01, copies=5, seed=1)
+    np.testing.assert_array_equal(a, sample_mod.smoothed_scores(quad, x, low, high, noise=0.01, copies=5, seed=1))
+    assert not np.array_equal(a, sample_mod.smoothed_scores(quad, x, low, high, noise=0.01, copies=5, seed=2))
 
 
 def test_importance_ranking():

@@ -86,7 +86,8 @@ def test_sample_script_reevaluates_a_shipped_policy_in_plain_mujoco(tmp_path):
     out = tmp_path / "s.npz"
     lines = []
     arrays = sample(os.path.join(MODELS, name), num_samples=200, out=str(out), reevaluate=True, top_k=5,
-                    retries=2, simulator="mujoco", eval_batch=200, retry_by_dim=True, log=lines.append)
+                    retries=2, simulator="mujoco", eval_batch=200, retry_by_dim=True, smoothed_ranking=16,
+                    log=lines.append)
     assert out.exists() and (tmp_path / "ranking.md").exists() and (tmp_path / "samples.png").exists()
     assert arrays["success"].shape == (200,) and arrays["success"].mean() >= 0.5
     assert int(arrays["num_yaw_modes"]) >= 2
@@ -105,6 +106,14 @@ def test_sample_script_reevaluates_a_shipped_policy_in_plain_mujoco(tmp_path):
     assert 0 <= arrays["top_surrogate_failed_retries_floor"] <= failed
     assert 0 <= arrays["top_surrogate_failed_retries_brick"] <= failed
     assert any(l.startswith("retry success of the top 5 by surrogate with the noise in one dimension only") for l in lines)
+    # --smoothed_ranking: the top 5 by the surrogate averaged over 16 noisy copies, re-tried as the others
+    smoothed = arrays["smoothed_surrogate"]
+    assert smoothed.shape == (200,) and np.all(np.isfinite(smoothed))
+    np.testing.assert_array_equal(arrays["top_smoothed_idx"], np.argsort(-smoothed, kind="stable")[:5])
+    rate = arrays["top_smoothed_retry_success"]
+    assert rate.shape == (5,) and np.all((0 <= rate) & (rate <= 1))
+    assert "By the surrogate smoothed over the re-try noise (16 noisy copies" in (tmp_path / "ranking.md").read_text()
+    assert any("; by smoothed surrogate: " in l for l in lines)
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
