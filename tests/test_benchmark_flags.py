@@ -1,4 +1,4 @@
-"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py, grasp_pose.py and surrogate_fit.py: bad flags are one-line errors (exit 2), before any work.
+"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py, grasp_pose.py, grasp_rankings.py and surrogate_fit.py: bad flags are one-line errors (exit 2), before any work.
 
 The command lines of each script run in one interpreter (tests/cli_driver.py), each exactly as
 its own command line would."""
@@ -40,6 +40,14 @@ CASES = [
      "pairs, got 'reward_l'"),
     ("benchmarks.grasp_pose", ["--batch=7", "--buffer=0"], "grasp_pose.py: error: --buffer_size must be a positive "
      "integer, got 0"),
+    ("benchmarks.grasp_rankings", ["--top_k=0"], "grasp_rankings.py: error: --top_k must be a positive integer, got 0"),
+    ("benchmarks.grasp_rankings", ["--policies=,"], "grasp_rankings.py: error: --policies must name at least one policy"),
+    ("benchmarks.grasp_rankings", ["--retry_seeds=1,a"], "grasp_rankings.py: error: --retry_seeds must be "
+     "comma-separated integers, got '1,a'"),
+    ("benchmarks.grasp_rankings", ["--num_samples=10"], "grasp_rankings.py: error: --top_k must be at most "
+     "--num_samples=10, got 25"),
+    ("benchmarks.grasp_rankings", ["--policies=/nonexistent/run"], "grasp_rankings.py: error: no run directory "
+     "/nonexistent/run"),
     ("benchmarks.surrogate_fit", ["--epochs=0"], "surrogate_fit.py: error: --epochs must be a positive integer, got 0"),
     ("benchmarks.surrogate_fit", ["--std=1,x"], "surrogate_fit.py: error: --std must be comma-separated numbers, got '1,x'"),
     ("benchmarks.surrogate_fit", ["--target=gmm", "--target_kwargs=", "--mean=0,0,0"],
