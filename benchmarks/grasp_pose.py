@@ -25,8 +25,10 @@ needs that many poses, against what one unconditional run costs for one pose.
 
 Writes ``<out>/grasp_pose.json`` (settings, curves, per-seed rows with the per-pose values,
 baseline rows, wall times, device) as it goes, ``poses_seed<S>.png`` (the grasps at the first
-six held-out poses seen from above) and prints a markdown table. ``--policy=DIR`` re-checks a
-saved pose policy the same way instead (``<out>/recheck.json``, ``<out>/poses.png``).
+six held-out poses seen from above; with ``--render`` also ``poses_rendered_seed<S>.png``, the top
+grasp by surrogate at each of them rendered: placed, closed, lifted) and prints a markdown table. ``--policy=DIR`` re-checks a
+saved pose policy the same way instead (``<out>/recheck.json``, ``<out>/poses.png``, with
+``--render`` ``<out>/poses_rendered.png``).
 """
 
 from __future__ import annotations
@@ -78,6 +80,8 @@ flags.DEFINE_integer("recheck_samples", 500, "re-check: policy samples per pose 
 flags.DEFINE_integer("top_k", 10, "re-check: top samples by surrogate per pose")
 flags.DEFINE_integer("retries", 10, "re-check: noisy re-tries of each")
 flags.DEFINE_float("retry_noise", 0.01, "re-check: noise, times the box width per dimension")
+flags.DEFINE_boolean("render", False, "also render the top grasp by surrogate at the first held-out poses "
+                     "(poses_rendered*.png: placed, closed, lifted, the brick where it lies)")
 flags.DEFINE_string("policy", "", "re-check a trained pose policy instead (a run directory or models/NAME): "
                     "its success and top-k re-tries at the 100 held-out poses, and poses.png; no training")
 
@@ -94,9 +98,10 @@ def run_config(contextual: bool, epochs: int) -> configs.RunConfig:
         flow_lr_decay=float_tuple("flow_lr_decay", FLAGS.flow_lr_decay, "start,length,factor")))
 
 
-def recheck(built, state, contexts, key) -> tuple[dict, list]:
+def recheck(built, state, contexts, key) -> tuple[dict, list, list]:
     """(per pose (J,): success of the policy samples and of the top-k by surrogate's noisy re-tries, the
-    figure's panels at the first FIGURE_POSES poses)."""
+    figure's panels at the first FIGURE_POSES poses, and there (c, the top grasp by surrogate as grasp7
+    in the world frame, its success))."""
     target, flow = built.target, built.flow
     sur = _surrogate_of(built)
     n = FLAGS.recheck_samples
@@ -107,7 +112,7 @@ def recheck(built, state, contexts, key) -> tuple[dict, list]:
         f = surrogate_scores(sur, sur_params, scale, x, e)
         return x, f
 
-    policy, retry, panels = [], [], []
+    policy, retry, panels, best = [], [], [], []
     for j, c in enumerate(np.asarray(contexts)):
         e = target.features(jnp.asarray(c)[None])[0]
         x, f = jax.device_get(draw(state.flow_params, state.sur_params, state.reward_scale, e,
@@ -120,10 +125,12 @@ def recheck(built, state, contexts, key) -> tuple[dict, list]:
             panels.append((c, np.asarray(at.info["to_grasp7"](x)), ok, f"c = ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.2f}): "
                            f"{ok.mean():.2f}"))
         top = np.asarray(x)[np.argsort(-np.asarray(f), kind="stable")[:FLAGS.top_k]]
+        if j < FIGURE_POSES:
+            best.append((c, np.asarray(at.info["to_grasp7"](top[:1]))[0], bool(np.asarray(succ(top[:1]))[0])))
         _, ok = retry_outcomes(succ, top, target.low, target.high, retries=FLAGS.retries, noise=FLAGS.retry_noise,
                                seed=j, batch=FLAGS.top_k * FLAGS.retries)
         retry.append(float(ok.mean()))
-    return dict(policy_success=policy, top_retry_success=retry), panels
+    return dict(policy_success=policy, top_retry_success=retry), panels, best
 
 
 def figure(panels, path, title) -> str:
@@ -132,6 +139,21 @@ def figure(panels, path, title) -> str:
     from envs import grasp_model as gm
 
     return plotting.plot_pose_grasps(panels, path, half_size=gm.BRICK_HALF_SIZE[:2], suptitle=title)
+
+
+def rendered_figure(best, config, path, title) -> str:
+    """``--render``: the top grasp by surrogate at each of the first held-out poses, rendered
+    (placed, closed, lifted; one row per pose, the brick where it lies)."""
+    from envs.grasp import render_attempt
+    from flowps_jax import plotting
+
+    frames = os.path.join(os.path.dirname(os.path.abspath(path)), "frames")
+    rows, titles = [], []
+    for j, (c, x7, ok) in enumerate(best):
+        rows.append(render_attempt(x7, config, os.path.join(frames, f"pose{j}"), brick_pose=c))
+        titles.append(f"c = ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.2f})\n{'lifted' if ok else 'failed'}")
+    return plotting.plot_image_grid(rows, path, row_titles=titles, col_titles=["placed", "closed", "lifted"],
+                                    suptitle=title)
 
 
 def run_conditional(seeds, log):
@@ -162,10 +184,13 @@ def run_conditional(seeds, log):
     for i, seed in enumerate(seeds):
         state = jax.tree.map(lambda v: v[i], states)
         t1 = time.time()
-        re, panels = recheck(built, state, contexts, jax.random.fold_in(jax.random.key(seed), 99))
+        re, panels, best = recheck(built, state, contexts, jax.random.fold_in(jax.random.key(seed), 99))
         figure(panels, os.path.join(FLAGS.out, f"poses_seed{seed}.png"),
                f"conditional seed {seed}, epoch {cfg.epochs}: {FLAGS.recheck_samples} samples per pose, "
                f"success per pose in the titles")
+        if FLAGS.render:
+            rendered_figure(best, built.target.info["config"], os.path.join(FLAGS.out, f"poses_rendered_seed{seed}.png"),
+                            f"conditional seed {seed}: the top grasp by surrogate at {len(best)} held-out poses")
         evals = np.array([r["evaluations"][i] for r in curve])
         success = np.array([r["success"][i] for r in curve])
         rows.append(dict(seed=seed, success=float(success[-1]), success_min=float(curve[-1]["success_min"][i]),
@@ -274,9 +299,12 @@ def recheck_policy(workdir: str, log) -> int:
               file=sys.stderr)
         return 1
     t0 = time.time()
-    re, panels = recheck(built, state, built.target.eval_contexts, jax.random.key(99))
+    re, panels, best = recheck(built, state, built.target.eval_contexts, jax.random.key(99))
     figure(panels, os.path.join(FLAGS.out, "poses.png"),
            f"{workdir} ({cfg.target}): {FLAGS.recheck_samples} samples per pose, success per pose in the titles")
+    if FLAGS.render:
+        rendered_figure(best, built.target.info["config"], os.path.join(FLAGS.out, "poses_rendered.png"),
+                        f"{workdir}: the top grasp by surrogate at {len(best)} held-out poses")
     policy, retry = np.asarray(re["policy_success"]), np.asarray(re["top_retry_success"])
     result = dict(policy=workdir, target=cfg.target, device=jax.devices()[0].device_kind, date=time.strftime("%Y-%m-%d"),
                   command=" ".join(sys.argv), backend=FLAGS.backend, recheck_samples=FLAGS.recheck_samples,

@@ -499,7 +499,8 @@ def _info_at_pose(rollout, to7, config: GraspConfig, c) -> dict:
         x7 = to7(x)
         return gm.actions_at_default(x7, jnp.broadcast_to(c, x7.shape[:1] + (3,)), xp=jnp)
 
-    return {"rollout": run, "to_grasp7": to7, "to_default_pose": to_default_pose, "config": config}
+    return {"rollout": run, "to_grasp7": to7, "to_default_pose": to_default_pose, "config": config,
+            "context": c}
 
 
 def make_grasp_pose_target(config: GraspConfig | None = None, *, backend: str = "mjx",

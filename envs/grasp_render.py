@@ -70,19 +70,25 @@ class _Offscreen:
         self.ctx.free()
 
 
-def attempt_frames(x7, config: gm.GraspConfig = gm.GraspConfig()):
+def attempt_frames(x7, config: gm.GraspConfig = gm.GraspConfig(), brick_pose=None):
     """The states (qpos (3, 15)) of one attempt: placed, closed (at close_time), lifted (end).
 
+    ``brick_pose`` (x, y, yaw) puts the brick there (``grasp_model.brick_start_qpos``, as the
+    pose targets' rollouts do; x7 is then in the world frame); default: its settled pose.
     A pose that starts in penetration is not simulated: all three frames show it placed.
     Returns (qpos (3, 15), start_penetration bool).
     """
     models = gm.build_models(config)
     m = models.sim
+    brick = models.brick_qpos
+    if brick_pose is not None:
+        c = np.asarray(brick_pose, np.float64).reshape(1, 3)
+        brick = gm.brick_start_qpos(c, models.brick_qpos, dtype=np.float64)[0]
     x = np.asarray(x7, np.float32).astype(np.float64).reshape(1, 7)
     x, _ = gm.sanitize_actions(x, gm.GRASP7_LOW.astype(np.float64),
                                gm.GRASP7_HIGH.astype(np.float64))
     pose, gap = gm.mount_pose(x)
-    qpos0 = gm.start_qpos(pose, models.brick_qpos)
+    qpos0 = gm.start_qpos(pose, brick)
     pen = bool(np.any(gg.check_distances(qpos0, gg.scene_geometry(m)) < -config.penetration_tol))
     if pen:
         return np.repeat(qpos0, 3, axis=0), True
@@ -119,14 +125,15 @@ def render_state(qpos_frames, config: gm.GraspConfig = gm.GraspConfig(), camera:
 
 def render_attempt(x7, config: gm.GraspConfig = gm.GraspConfig(), path_prefix: str = "grasp",
                    camera: str = "side", width: int = 320, height: int = 240,
-                   backend: str | None = None) -> list:
-    """Render one attempt x7 (7,) to ``{path_prefix}_placed.png``, ``_closed.png``, ``_lifted.png``.
+                   backend: str | None = None, brick_pose=None) -> list:
+    """Render one attempt x7 (7,) to ``{path_prefix}_placed.png``, ``_closed.png``, ``_lifted.png``
+    (with the brick at ``brick_pose`` (x, y, yaw) when given: ``attempt_frames``).
 
     Returns the three paths (placed, closed, lifted).
     """
     from matplotlib import image as mpl_image
 
-    qpos, _ = attempt_frames(x7, config)
+    qpos, _ = attempt_frames(x7, config, brick_pose)
     images = render_state(qpos, config, camera, width, height, backend)
     directory = os.path.dirname(os.path.abspath(path_prefix))
     os.makedirs(directory, exist_ok=True)

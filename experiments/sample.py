@@ -29,8 +29,8 @@ A run on a contextual target (gmm_rot, grasp7_pose, grasp3_pose) samples p(x | c
 ``--context`` (required there: c's C numbers, comma-separated, e.g. the angle of gmm_rot or the
 brick's x,y,yaw); everything after the sampling (re-evaluation, rankings, the figure) is that of
 the plain target at c (``ContextualTarget.at``: for a grasp pose target the simulation with the
-brick at c, and the yaw modes, start classes and renderings of the grasps relative to the
-brick), and the npz holds ``context`` (C,) as well.
+brick at c, the yaw modes and start classes of the grasps relative to the brick, the renderings
+with the brick at c), and the npz holds ``context`` (C,) as well.
 
 With ``--top_k`` K (and ``--reevaluate``) two rankings of the N samples are compared:
 
@@ -197,8 +197,8 @@ def _is_grasp(target) -> bool:
 
 def _relative_grasp7(target, x) -> np.ndarray:
     """Grasp7 actions x (N, D) relative to the brick at its default pose (numpy): a grasp pose
-    target at c moves them with the brick (``to_default_pose``), so that yaw modes, start
-    classes and renderings read the grasp on the brick."""
+    target at c moves them with the brick (``to_default_pose``), so that yaw modes and start
+    classes read the grasp on the brick."""
     fn = target.info.get("to_default_pose", target.info["to_grasp7"])
     return np.asarray(fn(jnp.asarray(x, jnp.float32)))
 
@@ -481,12 +481,15 @@ def _render(target, x: np.ndarray, arrays: dict, out_dir: str, ranking: str) -> 
 
     idx = arrays[f"top_{ranking}_idx"]
     rate = arrays.get(f"top_{ranking}_retry_success")
-    x7 = _relative_grasp7(target, x[idx])
+    brick_pose = target.info.get("context")  # a grasp pose target at c: the world-frame grasp, the brick at c
+    brick_pose = None if brick_pose is None else np.asarray(brick_pose)
+    x7 = np.asarray(target.info["to_grasp7"](jnp.asarray(x[idx], jnp.float32)))
     frames = os.path.join(out_dir, "frames")
     os.makedirs(frames, exist_ok=True)
     rows, titles = [], []
     for rank, (i, pose) in enumerate(zip(idx, x7)):
-        rows.append(render_attempt(pose, target.info["config"], os.path.join(frames, f"{ranking}{rank + 1:02d}")))
+        rows.append(render_attempt(pose, target.info["config"], os.path.join(frames, f"{ranking}{rank + 1:02d}"),
+                                   brick_pose=brick_pose))
         titles.append(f"#{rank + 1} (sample {int(i)})" + (f"\nretry {rate[rank]:.1f}" if rate is not None else ""))
     return plotting.plot_image_grid(rows, os.path.join(out_dir, f"top_{ranking}_attempts.png"), row_titles=titles,
                                     col_titles=["placed", "closed", "lifted"],

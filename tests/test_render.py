@@ -31,3 +31,22 @@ def test_attempt_frames_follow_the_attempt():
     assert qpos[2, 2] - qpos[0, 2] > 0.09              # the hand rose ~0.1 m
     qpos, pen = attempt_frames(np.array([0.6, 0.04, 0.009, 0.0, 0.0, 0.0, 0.005]), config)
     assert pen and np.all(qpos == qpos[0])             # penetrating: not simulated
+
+
+def test_attempt_frames_and_render_with_the_brick_elsewhere(tmp_path):
+    config = gm.GraspConfig()
+    models = gm.build_models(config)
+    c = np.array([[0.58, 0.03, 1.0]])
+    home = np.array([[0.6, 0.0, 0.009, 0.0, 0.0, 0.0, 0.005]])
+    x7 = gm.actions_at_pose(home, c)[0]  # the centred grasp moved with the brick to c
+    qpos, pen = attempt_frames(x7, config, brick_pose=c[0])
+    assert not pen
+    np.testing.assert_allclose(qpos[0, 8:15], gm.brick_start_qpos(c, models.brick_qpos, dtype=np.float64)[0],
+                               atol=1e-9)
+    assert qpos[2, 10] - qpos[0, 10] > config.success_lift  # lifted where it lies
+    qpos_home, _ = attempt_frames(x7, config)  # the same hand with the brick left at its default pose
+    assert qpos_home[2, 10] - qpos_home[0, 10] < config.success_lift
+    at_c = grasp.render_attempt(x7, path_prefix=str(tmp_path / "c"), width=160, height=120, brick_pose=c[0])
+    at_home = grasp.render_attempt(x7, path_prefix=str(tmp_path / "home"), width=160, height=120)
+    placed_c, placed_home = (mpl_image.imread(p[0])[..., :3] for p in (at_c, at_home))
+    assert np.abs(placed_c - placed_home).mean() > 0.002  # the brick is drawn where it lies

@@ -189,7 +189,7 @@ def test_sample_script_rechecks_the_pose_policy_at_one_pose(tmp_path, pose_run):
     out = tmp_path / "s.npz"
     lines = []
     arrays = sample(POSE_DIR, num_samples=200, out=str(out), reevaluate=True, top_k=3, retries=2,
-                    simulator="mujoco", eval_batch=200, context="0.62,-0.03,1.2", log=lines.append)
+                    simulator="mujoco", eval_batch=200, context="0.62,-0.03,1.2", render=True, log=lines.append)
     np.testing.assert_allclose(arrays["context"], [0.62, -0.03, 1.2], rtol=1e-6)
     assert arrays["success"].shape == (200,) and arrays["success"].mean() >= 0.8
     assert arrays["top_surrogate_retry_success"].shape == (3,)
@@ -200,3 +200,4 @@ def test_sample_script_rechecks_the_pose_policy_at_one_pose(tmp_path, pose_run):
     assert not (start & arrays["success"]).any() and start.mean() < 0.1
     assert int(arrays["num_yaw_modes"]) >= 1 and (tmp_path / "yaw_modes.png").exists()
     assert any(l.startswith("re-evaluated 200 samples") and "success rate" in l for l in lines)
+    assert (tmp_path / "top_surrogate_attempts.png").exists()  # rendered with the brick at c
