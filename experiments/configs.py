@@ -102,6 +102,8 @@ class RunConfig:
                                     "rest weight 0 (0: the whole buffer)")
     reward_floor_quantile: float = _f(0.0, "floor the batch's rewards at this quantile before the σ-scaling and "
                                            "the surrogate fit (0: off; the buffer keeps raw rewards)")
+    action_noise: float = _f(0.0, "execution noise in training: each sample's reward is that of the sample moved "
+                                  "by Gaussian noise of this share of the box width per dimension (0: off)")
     fresh_inner_samples: bool = _f(False, "thesis variant: a fresh batch for every inner step")
     buffer_size: int = _f(256, "replay buffer size M")
     surrogate_hidden: Any = _f((64, 64), "hidden widths of the surrogate MLP", "ints")
@@ -221,6 +223,9 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError(f"--reward_floor_quantile must be in [0, 1) (0: off), got {q!r}")
     if cfg.weight_group_elite and not cfg.weight_groups:
         raise ConfigError("--weight_group_elite needs --weight_groups >= 1")
+    eta = cfg.action_noise
+    if isinstance(eta, bool) or not isinstance(eta, (int, float, np.floating)) or not (np.isfinite(eta) and eta >= 0):
+        raise ConfigError(f"--action_noise must be a finite number >= 0 (0: off), got {eta!r}")
     if cfg.surrogate_inputs not in ("box", "batch"):
         raise ConfigError(f"--surrogate_inputs must be box or batch, got {cfg.surrogate_inputs!r}")
     hidden = tuple(cfg.surrogate_hidden)
@@ -417,7 +422,7 @@ def train_config(cfg: RunConfig, **overrides):
               context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps,
               weight_groups=cfg.weight_groups, weight_group_elite=cfg.weight_group_elite,
               reward_floor_quantile=float(cfg.reward_floor_quantile) or None, surrogate_inputs=cfg.surrogate_inputs,
-              anneal_to_posterior=cfg.anneal_to_posterior)
+              anneal_to_posterior=cfg.anneal_to_posterior, action_noise=float(cfg.action_noise))
     kw.update(overrides)
     return TrainConfig(**kw)
 

@@ -382,6 +382,12 @@ class TrainConfig:
       their q-quantile before the σ-scaling (``surrogate.floor_rewards``), so σ and the fit of f
       follow the bulk of the batch, not its far tails; the buffer keeps the raw rewards, and the
       ``sigma`` metric is then the floored batch's (project option, METHOD.md §7).
+    action_noise: 0 (default) or η > 0: execution noise in training. The reward of a training
+      sample x is r(clip(x + ε)), ε ~ N(0, diag((η · (high − low))²)) drawn afresh per sample
+      and epoch, while the surrogate, the buffer and the flow keep x, so f fits the expected
+      reward under the noise, E_ε r(x + ε), and the policy is pulled to samples that succeed
+      when executed with that pose error (project option, METHOD.md §7; ``evaluate`` stays
+      noise-free). Off, the random stream is the one without the option.
     """
 
     batch_size: int = 2000
@@ -417,6 +423,7 @@ class TrainConfig:
     weight_group_elite: int = 0
     reward_floor_quantile: Optional[float] = None
     anneal_to_posterior: Optional[tuple] = None
+    action_noise: float = 0.0
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -439,6 +446,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.reward_floor_quantile must be in (0, 1) or None, got {q!r}")
         if self.weight_group_elite and not self.weight_groups:
             raise ValueError("TrainConfig.weight_group_elite needs weight_groups >= 1")
+        eta = self.action_noise
+        if isinstance(eta, bool) or not isinstance(eta, (int, float, np.floating)) or not (np.isfinite(eta) and eta >= 0):
+            raise ValueError(f"TrainConfig.action_noise must be a finite number >= 0, got {eta!r}")
         if self.loss_batch_size is not None:
             pos_int("loss_batch_size")
         if self.buffer_prefilter not in (None, -1):
@@ -646,11 +656,16 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             return jnp.float32(1.0)
         return temperature_schedule(epoch_index, *config.reward_temperature)
 
-    def evaluate_batch(x, c=None):
-        """Rewards of a batch of policy samples (at contexts c): (x_safe, r_clean, ok, n_bad)."""
+    def evaluate_batch(x, c=None, noise_key=None):
+        """Rewards of a batch of policy samples (at contexts c): (x_safe, r_clean, ok, n_bad);
+        with ``noise_key`` the rewards are those of the samples executed with
+        ``config.action_noise`` (x_safe stays the sample itself)."""
         x = jax.lax.stop_gradient(x)
         x_ok = jnp.all(jnp.isfinite(x), axis=-1)
         x_safe = jnp.where(x_ok[:, None], x, centre)
+        if noise_key is not None:
+            eps = jax.random.normal(noise_key, x.shape, x.dtype) * (config.action_noise * (high - low))
+            x = jnp.where(x_ok[:, None], jnp.clip(x_safe + eps, low, high), x)
         r_raw = target.reward(x) if c is None else target.reward(x, c)
         r, finite, n_bad = sanitize_rewards(r_raw, config.nonfinite_floor)
         return x_safe, r, finite & x_ok, n_bad
@@ -715,9 +730,12 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         """Steps 1-3: sample, evaluate, scale, fit. Returns the pieces later steps need."""
         hyper = state.hyper
         active = jnp.minimum(hyper.inner_iters, float(num_inner))
+        noise_key = None
+        if config.action_noise:  # its own key; off, the stream is the one without the option
+            key, noise_key = jax.random.split(key)
         if not config.fresh_inner_samples:
             x, c, e = draw(state.flow_params, key, n, state.epoch)
-            x, r, ok, n_bad = evaluate_batch(x, c)
+            x, r, ok, n_bad = evaluate_batch(x, c, noise_key)
             x = joint(x, e)
             r_hat, sigma, scale = fit_scale(r)
             w = ok.astype(jnp.float32)
@@ -740,7 +758,7 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
             k, step_key = inputs
             on = k < active
             x, c, e = draw(state.flow_params, step_key, n, state.epoch)
-            x, r, ok, n_bad = evaluate_batch(x, c)
+            x, r, ok, n_bad = evaluate_batch(x, c, None if noise_key is None else jax.random.fold_in(noise_key, k))
             x = joint(x, e)
             r_hat, sig, sc = fit_scale(r)
             w = ok.astype(jnp.float32)

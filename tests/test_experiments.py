@@ -244,7 +244,8 @@ def test_config_validation_and_flags():
     fv(["prog", "--target=planar", "--target_kwargs=n_links=7,prior=True", "--surrogate_hidden=32,16",
         "--box_low=-1,-1,-1,-1,-1,-1,-1", "--box_high=1,1,1,1,1,1,1", "--beta=10", "--tempered_weights",
         "--flow_lr_decay=100,50,0.1", "--reward_temperature=1e4,0,300", "--context_curriculum=0.02,300",
-        "--beta_ramp=0.1,200", "--flow_steps=4", "--scaled_weights", "--weight_groups=4", "--reward_floor_quantile=0.1"])
+        "--beta_ramp=0.1,200", "--flow_steps=4", "--scaled_weights", "--weight_groups=4", "--reward_floor_quantile=0.1",
+        "--action_noise=0.01"])
     cfg = configs.from_flags(fv)
     assert configs.train_config(cfg).flow_lr_decay == (100.0, 50.0, 0.1)
     assert configs.train_config(cfg).reward_temperature == (1e4, 0.0, 300.0)
@@ -257,6 +258,8 @@ def test_config_validation_and_flags():
     assert configs.train_config(cfg).weight_groups == 4 and configs.train_config(configs.RunConfig()).weight_groups == 0
     assert configs.train_config(cfg).reward_floor_quantile == pytest.approx(0.1)
     assert configs.train_config(configs.RunConfig()).reward_floor_quantile is None
+    assert configs.train_config(cfg).action_noise == pytest.approx(0.01)
+    assert configs.train_config(configs.RunConfig()).action_noise == 0.0
     assert configs.train_config(configs.RunConfig()).flow_lr_decay is None
     assert cfg.target_kwargs == (("n_links", 7), ("prior", True))
     assert configs.train_config(cfg).tempered_weights and not configs.train_config(configs.RunConfig()).tempered_weights
@@ -281,7 +284,8 @@ def test_config_validation_and_flags():
            dict(context_curriculum=(0.1, 0.0)), dict(context_curriculum=(0.1,)),
            dict(anneal_to_posterior=(-1.0, 10.0)), dict(anneal_to_posterior=(0.0, 0.0)),
            dict(anneal_to_posterior=(0.0, 10.0), unscale=True),
-           dict(anneal_to_posterior=(0.0, 10.0), reward_temperature=(10.0, 0.0, 5.0)), dict(surrogate_inputs="whitened")]
+           dict(anneal_to_posterior=(0.0, 10.0), reward_temperature=(10.0, 0.0, 5.0)), dict(surrogate_inputs="whitened"),
+           dict(action_noise=-0.01), dict(action_noise=float("inf"))]
     for kw in bad:
         with pytest.raises(configs.ConfigError):
             configs.validate(configs.RunConfig(**kw))
@@ -289,7 +293,7 @@ def test_config_validation_and_flags():
     old = configs.RunConfig().to_dict()
     del old["flow_lr_decay"], old["tempered_weights"], old["reward_temperature"], old["context_curriculum"], old["beta_ramp"]
     del old["flow_steps"], old["scaled_weights"], old["weight_groups"], old["weight_group_elite"], old["reward_floor_quantile"]
-    del old["anneal_to_posterior"], old["surrogate_inputs"]
+    del old["anneal_to_posterior"], old["surrogate_inputs"], old["action_noise"]
     assert configs.saved_identity(old) == configs.RunConfig().identity()
     assert configs.saved_identity({**old, "bogus": 1})["bogus"] == 1  # unreadable: compared as stored
     with pytest.raises(configs.ConfigError, match="takes no argument"):

@@ -639,3 +639,29 @@ def test_vmapped_grid_equals_one_by_one(gmm_run):
     # round-off can flip a sample into the next bin and change a gradient by a whole term)
     assert float(jnp.abs(metrics["m_projection"][0] - metrics["m_projection"][2]).max()) > 0
     assert float(jnp.abs(metrics["loss"][0, -1] - metrics["loss"][1, -1])) > 0
+
+
+def test_action_noise_rewards_the_sample_as_executed():
+    """TrainConfig.action_noise = η: a training sample x is rewarded at clip(x + ε), ε ~ N(0, (η w)²) per
+    dimension, while the buffer keeps x. With r(x) = x₀ on [-1, 1]², the buffer's r − x₀ is exactly 0
+    without the noise and has standard deviation η · 2 away from the box's edges with it."""
+    target = envs.make_target(lambda x: x[..., 0], low=[-1.0, -1.0], high=[1.0, 1.0])
+    flow = _small_flow(target)
+    resid = {}
+    for eta in (0.0, 0.05):
+        trainer = make_trainer(flow, target, dataclasses.replace(_CFG, batch_size=1024, buffer_size=1024,
+                                                                 action_noise=eta))
+        hyper = default_hyper(**_HYPER, p_c=float(pc_from_radius(0.001)))  # a duplicate radius that keeps most
+        state = jax.jit(trainer.init)(jax.random.key(0), hyper)
+        state, metrics = jax.jit(trainer.epoch)(state, jax.random.key(1))
+        valid = np.asarray(state.buffer.valid)
+        x, r = np.asarray(state.buffer.x)[valid], np.asarray(state.buffer.r)[valid]
+        inner = np.abs(x[:, 0]) < 0.6  # 4 sd from the edges: no clipping
+        assert inner.sum() > 200, (valid.sum(), inner.sum())
+        resid[eta] = (r - x[:, 0])[inner]
+        assert np.isfinite(float(metrics["loss"]))
+    assert np.max(np.abs(resid[0.0])) < 1e-6
+    assert 0.08 < resid[0.05].std() < 0.12, resid[0.05].std()
+    for bad in (-0.01, float("nan"), True, "0.1"):
+        with pytest.raises(ValueError, match="action_noise"):
+            TrainConfig(action_noise=bad)
