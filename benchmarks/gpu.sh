@@ -18,6 +18,9 @@
 #                                                    #   loss; resumes from gpu_runs/long7, returned as $OUT/long7.tar
 #   bash benchmarks/gpu.sh late7 SECONDS             # long7 from its latest checkpoint on to 11,000 epochs, unchanged
 #                                                    #   and at alpha 0.2 (LATE7_GRID) in one program; gpu_runs/late7
+#   bash benchmarks/gpu.sh noise7 SECONDS            # grasp7 as models/grasp7 trains it (1,000 epochs, N7_SEEDS 0,1,2,3 in one
+#                                                    #   program), once per --action_noise of N7_NOISE (0,0.01); stops SECONDS/2 - 15
+#                                                    #   s into each; $OUT/noise7_<eta>_results.json (the sweep's final yardsticks)
 #   bash benchmarks/gpu.sh pose SECONDS              # grasp_pose: one grasp3_pose policy for every brick pose (MJX,
 #                                                    #   POSE_FLAGS added) against a run per pose; $OUT/grasp_pose.json
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
@@ -42,7 +45,7 @@ set -u
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 export PYTHONUNBUFFERED=1
-usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
+usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|noise7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
 [ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
 phase=$1; shift
 
@@ -59,7 +62,7 @@ fi
 needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
 case $phase in
   tests|quick) ;;
-  train7|train3|screen7|long7|late7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
+  train7|train3|screen7|long7|late7|noise7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
   *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
 esac
 
@@ -165,6 +168,24 @@ case $phase in
       --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/$phase.log" | tail -n 16
     echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
     tar -cf "$out/$phase.tar" -C gpu_runs "$phase"
+    ;;
+  noise7)
+    # models/grasp7's run (its loss, reward, schedule and 1,000 epochs) for 4 seeds in one MJX program, without and
+    # with execution noise in training (TrainConfig.action_noise), one program per noise level
+    mkdir -p gpu_runs
+    IFS=, read -r -a etas <<< "${N7_NOISE:-0,0.01}"
+    for eta in "${etas[@]}"; do
+      echo "== action_noise=$eta"
+      timeout $(($1 / ${#etas[@]})) python3 -m experiments.sweep --target=grasp7 \
+        --target_kwargs=vmap=nested,success_low=0.0001,reward_l=0.009,reward_v=0.000025 --seeds=${N7_SEEDS:-0,1,2,3} \
+        --epochs=${N7_EPOCHS:-1000} --decay_epochs=300 --alpha_start=1.0 --alpha_end=0.5 --beta=3 --flow_lr=0.0003 \
+        --unscale --pretrain_steps=1000 --chunk=50 --checkpoint_every=500 --action_noise="$eta" \
+        --workdir="gpu_runs/noise7_$eta" --stop_after_s=$(($1 / ${#etas[@]} - 15)) --noprogress --nofigures 2>&1 \
+        | grep --line-buffered -v -i warp | tee "$out/noise7_$eta.log" | tail -n 8
+      cp "gpu_runs/noise7_$eta/results.json" "$out/noise7_${eta}_results.json" 2>/dev/null
+      cp "gpu_runs/noise7_$eta/metrics.jsonl" "$out/noise7_${eta}_metrics.jsonl" 2>/dev/null
+    done
+    tar -cf "$out/noise7.tar" -C gpu_runs $(cd gpu_runs && ls -d noise7_*)
     ;;
   pose)
     timeout "$1" python3 -m benchmarks.grasp_pose --backend=mjx --out="$out" ${POSE_FLAGS:-} 2>&1 | grep -v -i warp \
