@@ -121,15 +121,15 @@ def recheck(built, state, contexts, key) -> tuple[dict, list, list]:
         succ = success_fn(at)
         ok = np.asarray(succ(x))
         policy.append(float(np.mean(ok)))
-        if j < FIGURE_POSES:
-            panels.append((c, np.asarray(at.info["to_grasp7"](x)), ok, f"c = ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.2f}): "
-                           f"{ok.mean():.2f}"))
-        top = np.asarray(x)[np.argsort(-np.asarray(f), kind="stable")[:FLAGS.top_k]]
-        if j < FIGURE_POSES:
-            best.append((c, np.asarray(at.info["to_grasp7"](top[:1]))[0], bool(np.asarray(succ(top[:1]))[0])))
-        _, ok = retry_outcomes(succ, top, target.low, target.high, retries=FLAGS.retries, noise=FLAGS.retry_noise,
-                               seed=j, batch=FLAGS.top_k * FLAGS.retries)
-        retry.append(float(ok.mean()))
+        order = np.argsort(-np.asarray(f), kind="stable")
+        if j < FIGURE_POSES:  # the top grasp's verdict is its verdict among the samples: no second simulation
+            x7 = np.asarray(at.info["to_grasp7"](x))
+            panels.append((c, x7, ok, f"c = ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.2f}): {ok.mean():.2f}"))
+            best.append((c, x7[order[0]], bool(ok[order[0]])))
+        _, retry_ok = retry_outcomes(succ, np.asarray(x)[order[:FLAGS.top_k]], target.low, target.high,
+                                     retries=FLAGS.retries, noise=FLAGS.retry_noise, seed=j,
+                                     batch=FLAGS.top_k * FLAGS.retries)
+        retry.append(float(retry_ok.mean()))
     return dict(policy_success=policy, top_retry_success=retry), panels, best
 
 

@@ -445,7 +445,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
             rows[name] = [dict(idx=int(i), surrogate=float(arrays["surrogate"][i]), reward=float(arrays["reward"][i]),
                                success=bool(arrays["success"][i]) if "success" in arrays else "-",
                                count=int(counts[i]), retry=float(r),
-                               smoothed=float(arrays.get("smoothed_surrogate", arrays["surrogate"])[i]))
+                               smoothed=float(arrays["smoothed_surrogate"][i]) if smoothed_ranking else None)
                           for i, r in zip(idx, rate)]
         table = _ranking_md(rows["surrogate"], rows["debiased"])
         if smoothed_ranking:
