@@ -21,6 +21,7 @@
 #   bash benchmarks/gpu.sh noise7 SECONDS            # grasp7 as models/grasp7 trains it (1,000 epochs, N7_SEEDS 0,1,2,3 in one
 #                                                    #   program), once per --action_noise of N7_NOISE (0,0.01); stops SECONDS/2 - 15
 #                                                    #   s into each; $OUT/noise7_<eta>_results.json (the sweep's final yardsticks)
+#   bash benchmarks/gpu.sh pose7 SECONDS             # grasp7_pose trained on MJX (resumable, gpu_runs/pose7), then re-checked
 #   bash benchmarks/gpu.sh pose SECONDS              # grasp_pose: one grasp3_pose policy for every brick pose (MJX,
 #                                                    #   POSE_FLAGS added) against a run per pose; $OUT/grasp_pose.json
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
@@ -45,7 +46,7 @@ set -u
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 export PYTHONUNBUFFERED=1
-usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|noise7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
+usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|noise7|pose7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
 [ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
 phase=$1; shift
 
@@ -62,7 +63,7 @@ fi
 needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
 case $phase in
   tests|quick) ;;
-  train7|train3|screen7|long7|late7|noise7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
+  train7|train3|screen7|long7|late7|noise7|pose7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
   *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
 esac
 
@@ -186,6 +187,25 @@ case $phase in
       cp "gpu_runs/noise7_$eta/metrics.jsonl" "$out/noise7_${eta}_metrics.jsonl" 2>/dev/null
     done
     tar -cf "$out/noise7.tar" -C gpu_runs $(cd gpu_runs && ls -d noise7_*)
+    ;;
+  pose7)
+    # grasp7_pose (the 7-DOF grasp, the brick's pose as a context) on MJX: experiments.train, seed P7_SEED (1),
+    # models/grasp7's loss and reward, P7_EPOCHS (3,000) x 2,000 attempts, alpha 1.0 -> 0.5 over P7_DECAY (300), the
+    # flow rate decayed by P7_LR_DECAY (2000,1000,0.05); resumes from gpu_runs/pose7 (carried; checkpoints every 50
+    # epochs), training stops P7_RECHECK_S (150) s before SECONDS; once it has finished, the re-check at the 100
+    # held-out poses (benchmarks.grasp_pose --policy, MJX) into $OUT/pose7_recheck; the work directory comes back as
+    # $OUT/pose7.tar
+    train pose7 $(($1 - ${P7_RECHECK_S:-150})) --target=grasp7_pose \
+      --target_kwargs=success_low=0.0001,reward_l=0.009,reward_v=0.000025 --seed=${P7_SEED:-1} \
+      --epochs=${P7_EPOCHS:-3000} --decay_epochs=${P7_DECAY:-300} --beta=3 --flow_lr=0.0003 --unscale --batch=2000 \
+      --hidden=128 --surrogate_hidden=128,128 --buffer_size=512 --flow_lr_decay=${P7_LR_DECAY:-2000,1000,0.05}
+    echo "rc=${PIPESTATUS[0]} (124: timed out; rerun with gpu_runs/pose7 carried to go on)"
+    cp gpu_runs/pose7/metrics.jsonl "$out/pose7_metrics.jsonl" 2>/dev/null
+    if [ -f gpu_runs/pose7/metrics.json ]; then
+      timeout "${P7_RECHECK_S:-150}" python3 -m benchmarks.grasp_pose --policy=gpu_runs/pose7 --backend=mjx \
+        --out="$out/pose7_recheck" 2>&1 | grep -v -i warp | tee "$out/pose7_recheck.log" | tail -n 12
+    fi
+    tar -cf "$out/pose7.tar" -C gpu_runs pose7
     ;;
   pose)
     timeout "$1" python3 -m benchmarks.grasp_pose --backend=mjx --out="$out" ${POSE_FLAGS:-} 2>&1 | grep -v -i warp \
