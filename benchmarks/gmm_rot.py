@@ -84,6 +84,10 @@ flags.DEFINE_string("cond_curriculum", "", "conditional: the context curriculum 
                     "epochs; default: none)")
 flags.DEFINE_boolean("cond_without_curriculum", False, "with --cond_curriculum: also train the conditional run without "
                      "it, in the same invocation (the same-run baseline; its record is 'conditional_without_curriculum')")
+flags.DEFINE_integer("cond_context_encoding", 0, "conditional: Fourier frequencies K of the context features the "
+                     "flow's conditioners see (RunConfig.context_encoding; 0: (cos c, sin c) as they are)")
+flags.DEFINE_boolean("cond_without_encoding", False, "with --cond_context_encoding: also train the conditional run "
+                     "with the features as they are (K = 0) in the same invocation, the same-run baseline")
 flags.DEFINE_integer("quick_epochs", 500, "epochs of both runs under --quick")
 flags.DEFINE_integer("quick_buffer", 512, "conditional: buffer size (pairs) under --quick")
 flags.DEFINE_boolean("cond_reference", False, "also train the conditional run with the buffer's and the "
@@ -115,7 +119,8 @@ def _cond_config(quick: bool) -> configs.RunConfig:
                             beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions,
                             inner_iters=FLAGS.cond_inner_iters, flow_steps=FLAGS.cond_flow_steps,
                             m_projection_from_start=FLAGS.cond_m_from_start,
-                            context_curriculum=curriculum, beta_ramp=ramp, **over)
+                            context_curriculum=curriculum, beta_ramp=ramp,
+                            context_encoding=FLAGS.cond_context_encoding, **over)
 
 
 def _meets(cov, prec):
@@ -227,6 +232,9 @@ def main(argv):
     if FLAGS.cond_without_curriculum and cfg.context_curriculum is None:
         print("gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum", file=sys.stderr)
         return 2
+    if FLAGS.cond_without_encoding and not cfg.context_encoding:
+        print("gmm_rot.py: error: --cond_without_encoding needs --cond_context_encoding >= 1", file=sys.stderr)
+        return 2
     reference_flags = ("quick_buffer" if FLAGS.quick else "cond_buffer", "cond_radius", "cond_beta", "cond_beta_ramp",
                        "cond_flow_steps")
     if FLAGS.cond_reference and all(FLAGS[name].using_default_value for name in reference_flags):
@@ -243,6 +251,8 @@ def main(argv):
     runs = {"conditional": cfg} if FLAGS.conditional else {}
     if FLAGS.conditional and FLAGS.cond_without_curriculum:
         runs["conditional_without_curriculum"] = cfg.replace(context_curriculum=None)
+    if FLAGS.conditional and FLAGS.cond_without_encoding:
+        runs["conditional_without_encoding"] = cfg.replace(context_encoding=0)
     if FLAGS.conditional and FLAGS.cond_reference:
         defaults = {name: FLAGS[name].default for name in reference_flags}
         runs["conditional_reference"] = cfg.replace(
@@ -280,12 +290,15 @@ def table(result) -> str:
     """Markdown summary of a gmm_rot.json record."""
     lines = ["| run | coverage (mean / min over contexts) | precision (mean / min) | contexts at goal | "
              "evaluations | to goal (mean) | to goal (every context) |", "|---|---|---|---|---|---|---|"]
-    for name in ("conditional", "conditional_without_curriculum", "conditional_reference"):
+    for name in ("conditional", "conditional_without_curriculum", "conditional_without_encoding",
+                 "conditional_reference"):
         for r in result.get(name, {}).get("rows", []):
             j = len(result[name]["curve"][-1]["coverage_per_context"][0])
             label = name.replace("_", " ")
             if name == "conditional" and result[name]["config"].get("context_curriculum"):
                 label += f" (curriculum {tuple(result[name]['config']['context_curriculum'])})"
+            if name == "conditional" and result[name]["config"].get("context_encoding"):
+                label += f" (context encoding K = {result[name]['config']['context_encoding']})"
             lines.append(f"| {label}, seed {r['seed']} | {r['coverage']:.3f} / {r['coverage_min']:.3f} | "
                          f"{r['precision']:.3f} / {r['precision_min']:.3f} | {r['contexts_meeting_goal']}/{j} | "
                          f"{r['evaluations']:,} | {r['evaluations_to_goal_mean'] or '-'} | "

@@ -22,6 +22,7 @@
 #                                                    #   program), once per --action_noise of N7_NOISE (0,0.01); stops SECONDS/2 - 15
 #                                                    #   s into each; $OUT/noise7_<eta>_results.json (the sweep's final yardsticks)
 #   bash benchmarks/gpu.sh pose7 SECONDS             # grasp7_pose trained on MJX (resumable, gpu_runs/pose7), then re-checked
+#   bash benchmarks/gpu.sh gmmrot SECONDS            # gmm_rot's full run, context encoding GR_K (4) against none, and the baseline
 #   bash benchmarks/gpu.sh pose SECONDS              # grasp_pose: one grasp3_pose policy for every brick pose (MJX,
 #                                                    #   POSE_FLAGS added) against a run per pose; $OUT/grasp_pose.json
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
@@ -46,7 +47,7 @@ set -u
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 export PYTHONUNBUFFERED=1
-usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|noise7|pose7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
+usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|noise7|pose7|gmmrot|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
 [ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
 phase=$1; shift
 
@@ -63,7 +64,7 @@ fi
 needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
 case $phase in
   tests|quick) ;;
-  train7|train3|screen7|long7|late7|noise7|pose7|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
+  train7|train3|screen7|long7|late7|noise7|pose7|gmmrot|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
   *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
 esac
 
@@ -206,6 +207,13 @@ case $phase in
         --out="$out/pose7_recheck" 2>&1 | grep -v -i warp | tee "$out/pose7_recheck.log" | tail -n 12
     fi
     tar -cf "$out/pose7.tar" -C gpu_runs pose7
+    ;;
+  gmmrot)
+    # benchmarks/contexts.md's full run: gmm_rot, 4 seeds x 3,000 epochs x 2,000 pairs, the conditioners reading
+    # GR_K (4) Fourier frequencies of the context against the same run without them (same invocation), and the
+    # unconditional method at 20 held-out contexts; GR_FLAGS added; $OUT/gmm_rot/gmm_rot.json as it goes
+    timeout "$1" python3 -m benchmarks.gmm_rot --cond_context_encoding=${GR_K:-4} --cond_without_encoding \
+      ${GR_FLAGS:-} --out="$out/gmm_rot" 2>&1 | grep -v -i warp | tee "$out/gmm_rot.log" | tail -n 16
     ;;
   pose)
     timeout "$1" python3 -m benchmarks.grasp_pose --backend=mjx --out="$out" ${POSE_FLAGS:-} 2>&1 | grep -v -i warp \

@@ -92,6 +92,8 @@ class RunConfig:
     num_bins: int = _f(8, "spline bins")
     bound: float = _f(10.0, "spline interval [-bound, bound], mapped onto the box")
     flow_seed: int = _f(0, "seed of the flow's fixed permutations (static; not swept)")
+    context_encoding: int = _f(0, "contextual targets: Fourier frequencies K of the context features the flow's "
+                                  "conditioners see, [e, sin(pi k e), cos(pi k e)], k = 1..K (0: e itself)")
     # static algorithm settings (TrainConfig)
     batch: int = _f(2000, "samples (reward evaluations) per epoch, N")
     inner_iters: int = _f(12, "surrogate steps per epoch, I")
@@ -180,7 +182,7 @@ MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
 _POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "flow_steps", "buffer_size",
              "actions_per_context", "epochs",
              "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
-_NON_NEGATIVE = ("pretrain_steps", "weight_groups", "weight_group_elite")
+_NON_NEGATIVE = ("pretrain_steps", "weight_groups", "weight_group_elite", "context_encoding")
 
 
 def main_job(**overrides) -> RunConfig:
@@ -455,7 +457,8 @@ def build(cfg: RunConfig, **train_overrides) -> Built:
     try:
         flow = make_flow(cfg.flow, target.dim, num_layers=cfg.num_layers, hidden=cfg.hidden, num_bins=cfg.num_bins,
                          bound=cfg.bound, depth=cfg.depth, box=box, seed=cfg.flow_seed,
-                         context_dim=target.feature_dim if envs.is_contextual(target) else 0)
+                         context_dim=target.feature_dim if envs.is_contextual(target) else 0,
+                         context_encoding=cfg.context_encoding)
         trainer = make_trainer(flow, target, train_config(cfg, **train_overrides))
         hyper = hyper_of(cfg)
     except ValueError as err:

@@ -19,6 +19,10 @@ CASES = [
      "with w0 in [0, 1] and epochs > 0, got (2.0, 300.0)"),
     ("benchmarks.gmm_rot", ["--cond_without_curriculum"],
      "gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum"),
+    ("benchmarks.gmm_rot", ["--cond_without_encoding"],
+     "gmm_rot.py: error: --cond_without_encoding needs --cond_context_encoding >= 1"),
+    ("benchmarks.gmm_rot", ["--cond_context_encoding=-1"],
+     "gmm_rot.py: error: --context_encoding must be an integer >= 0, got -1"),
     ("benchmarks.gmm_rot", ["--quick", "--quick_buffer=0"], "gmm_rot.py: error: --quick_buffer must be >= 1, got 0"),
     ("benchmarks.gmm_rot", ["--quick", "--cond_reference", "--cond_buffer=2048"],
      "gmm_rot.py: error: --cond_reference needs one of --quick_buffer, --cond_radius, --cond_beta, --cond_beta_ramp, "

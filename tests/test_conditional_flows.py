@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from flowps_jax.flows import FLOW_KINDS, make_flow
+from flowps_jax.flows.conditioner import fourier_features
 from flowps_jax.pretrain import kl_from_uniform, pretrain_uniform
 from tests.test_flows import _perturb, _zeros  # the unconditional tests' parameter helpers
 
@@ -197,3 +198,62 @@ def test_pretrain_to_uniform_per_context():
     assert np.all(before > 20.0), before
     assert np.all((after > -0.02) & (after < 0.15)), after
     assert np.all(np.isfinite(np.asarray(losses)))
+
+
+def test_fourier_features_closed_form():
+    """[c, sin(pi k c), cos(pi k c)], k = 1..K, over the last axis; K = 0 is c itself."""
+    c = jnp.asarray([[0.5, -0.25], [1.0, 0.0]], jnp.float32)
+    out = np.asarray(fourier_features(c, 2))
+    assert out.shape == (2, 2 * 5)
+    a = np.pi * np.asarray(c)[..., None] * np.arange(1, 3)  # (2, C, K)
+    want = np.concatenate([np.asarray(c), np.sin(a).reshape(2, -1), np.cos(a).reshape(2, -1)], -1)
+    np.testing.assert_allclose(out, want, atol=1e-6)
+    np.testing.assert_allclose(out[0, 2:4], [1.0, 0.0], atol=1e-6)  # sin(pi/2), sin(pi) for c = 0.5
+    assert fourier_features(c, 0) is c
+
+
+@pytest.mark.parametrize("kind", ("affine", "rq_spline"))
+def test_context_encoding_flow(kind):
+    """context_encoding K = 2: the first layer reads C (1 + 2K) context features; the flow
+    round-trips, its log-det equals the autodiff Jacobian's at fixed c, p(. | c) depends on
+    c, and with the weights of the encoded features zero it is the K = 0 flow."""
+    k, dim = 2, 3
+    enc = make_flow(kind, dim, bound=BOUND, context_dim=C, context_encoding=k, **SMALL)
+    plain, _ = _flow_and_params(kind, dim)
+    assert enc.context_encoding == k and plain.context_encoding == 0
+    p_enc = _perturb(_zeros(enc), seed=11)
+    w = np.asarray(p_enc["coupling"]["hidden"][0]["w"])  # (L, D + C (1 + 2K), H)
+    assert w.shape[1] == dim + C * (1 + 2 * k)
+    u = 2.0 * np.random.default_rng(5).normal(size=(8, dim)).astype(np.float32)
+    ctx = jnp.asarray(_angles(8, 6))
+
+    @jax.jit
+    def run(params, u, ctx):
+        def one(ui, ci):
+            bij = enc.bijector(params, ci)
+            y, ld = bij.forward_and_log_det(ui)
+            jac = jnp.linalg.slogdet(jax.jacfwd(lambda v: bij.forward(v))(ui))[1]
+            return y, ld, bij.inverse(y), jac
+        return jax.vmap(one)(u, ctx), enc.bijector(params, ctx[::-1]).forward(u)
+
+    (y, ld, back, jac), other = run(p_enc, u, ctx)
+    scale = 1.0 + float(np.abs(np.asarray(y)).max())
+    np.testing.assert_allclose(back, u, atol=1e-4 * scale, rtol=1e-4)
+    np.testing.assert_allclose(ld, jac, atol=1e-4 * scale, rtol=1e-4)
+    assert float(np.max(np.abs(np.asarray(other) - np.asarray(y)))) > 1e-2
+
+    p_zero = jax.tree.map(np.asarray, p_enc)
+    p_zero["coupling"]["hidden"][0]["w"] = w.copy()
+    p_zero["coupling"]["hidden"][0]["w"][:, dim + C:] = 0.0  # the sin / cos rows
+    p_plain = jax.tree.map(np.asarray, p_zero)
+    p_plain["coupling"]["hidden"][0]["w"] = w[:, :dim + C]
+    x = 1.5 * np.random.default_rng(7).normal(size=(8, dim)).astype(np.float32)
+    np.testing.assert_allclose(jax.jit(enc.log_prob)(p_zero, x, ctx), jax.jit(plain.log_prob)(p_plain, x, ctx),
+                               atol=1e-5, rtol=1e-6)
+
+
+def test_context_encoding_errors():
+    with pytest.raises(ValueError, match="context_encoding=2 needs a conditional flow"):
+        make_flow("rq_spline", 3, context_encoding=2)
+    with pytest.raises(ValueError, match="context_encoding must be >= 0"):
+        make_flow("rq_spline", 3, context_dim=2, context_encoding=-1)

@@ -285,7 +285,8 @@ def test_config_validation_and_flags():
            dict(anneal_to_posterior=(-1.0, 10.0)), dict(anneal_to_posterior=(0.0, 0.0)),
            dict(anneal_to_posterior=(0.0, 10.0), unscale=True),
            dict(anneal_to_posterior=(0.0, 10.0), reward_temperature=(10.0, 0.0, 5.0)), dict(surrogate_inputs="whitened"),
-           dict(action_noise=-0.01), dict(action_noise=float("inf"))]
+           dict(action_noise=-0.01), dict(action_noise=float("inf")), dict(context_encoding=-1),
+           dict(context_encoding=True)]
     for kw in bad:
         with pytest.raises(configs.ConfigError):
             configs.validate(configs.RunConfig(**kw))
@@ -293,11 +294,16 @@ def test_config_validation_and_flags():
     old = configs.RunConfig().to_dict()
     del old["flow_lr_decay"], old["tempered_weights"], old["reward_temperature"], old["context_curriculum"], old["beta_ramp"]
     del old["flow_steps"], old["scaled_weights"], old["weight_groups"], old["weight_group_elite"], old["reward_floor_quantile"]
-    del old["anneal_to_posterior"], old["surrogate_inputs"], old["action_noise"]
+    del old["anneal_to_posterior"], old["surrogate_inputs"], old["action_noise"], old["context_encoding"]
     assert configs.saved_identity(old) == configs.RunConfig().identity()
     assert configs.saved_identity({**old, "bogus": 1})["bogus"] == 1  # unreadable: compared as stored
     with pytest.raises(configs.ConfigError, match="takes no argument"):
         configs.build(configs.RunConfig(target="gmm", target_kwargs={"n_links": 3}))
+    with pytest.raises(configs.ConfigError, match="context_encoding=3 needs a conditional flow"):
+        configs.build(configs.RunConfig(target="gmm", context_encoding=3))
+    built = configs.build(configs.RunConfig(target="gmm_rot", context_encoding=3, num_layers=2, batch=8))
+    assert built.flow.context_encoding == 3  # features (cos c, sin c) -> 2 (1 + 2 * 3) = 14 inputs
+    assert built.flow.init(jax.random.key(0))["coupling"]["hidden"][0]["w"].shape[1] == 2 + 14  # x (D = 2) and the 14 context features
 
 
 def test_train_flags_default_to_the_main_job_and_runconfig_stays_plain():

@@ -31,7 +31,9 @@ density for every c. ``sample_and_log_prob``, ``log_prob``, ``bijector`` and
 ``distribution`` then take ``context``: one vector (C,) for the whole batch, or one per
 sample ((n, C); for log_prob anything broadcasting against x's batch shape). With C = 0
 (the default) nothing changes: no context argument, and the parameters, the program
-and its results are those of the unconditional flow.
+and its results are those of the unconditional flow. ``context_encoding`` K > 0 feeds the
+conditioners the context's Fourier features [c, sin(pi k c), cos(pi k c)], k = 1..K
+(``conditioner.py``), for contexts whose effect changes faster than an MLP of c follows.
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ class Flow:
     box: tuple[tuple[float, ...], tuple[float, ...]] | None
     seed: int
     context_dim: int
+    context_encoding: int
     init: Callable[[jax.Array], Params] = dataclasses.field(repr=False)
     bijector: Callable[[Params], distrax.Bijector] = dataclasses.field(repr=False)
     distribution: Callable[[Params], distrax.Distribution] = dataclasses.field(
@@ -146,7 +149,8 @@ def _check_box(box: Any, dim: int):
 def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
               num_bins: int = 8, bound: Any = 10.0, depth: int = 2,
               box: Any = None, seed: int = 0,
-              scan_unroll: int | bool = 1, context_dim: int = 0) -> Flow:
+              scan_unroll: int | bool = 1, context_dim: int = 0,
+              context_encoding: int = 0) -> Flow:
     """Builds a coupling flow on R^dim.
 
     Args:
@@ -166,6 +170,8 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
         compile time flat in num_layers; True: fully unrolled, like a Python loop).
       context_dim: C >= 0; C > 0 builds the conditional flow p(x | c) whose
         conditioners take the context vector c (C,) beside the masked input.
+      context_encoding: K >= 0, the number of Fourier frequencies of the context the
+        conditioners see (0: c itself; needs context_dim > 0 when K > 0).
 
     Raises:
       ValueError naming the bad argument.
@@ -179,6 +185,9 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
     depth = _check_int("depth", depth, 0)
     seed = _check_int("seed", seed, 0)
     context_dim = _check_int("context_dim", context_dim, 0)
+    context_encoding = _check_int("context_encoding", context_encoding, 0)
+    if context_encoding and not context_dim:
+        raise ValueError(f"context_encoding={context_encoding} needs a conditional flow (context_dim > 0: a contextual target)")
     if not isinstance(scan_unroll, bool):
         scan_unroll = _check_int("scan_unroll", scan_unroll, 1)
     bound_np = _check_bound(bound, dim)
@@ -188,7 +197,8 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
     check_masks(masks)
     num_params, transform = _transform_factory(kind, num_bins)
     conditioner = make_conditioner(dim, num_params, hidden=hidden, depth=depth,
-                                   input_scale=bound_np, context_dim=context_dim)
+                                   input_scale=bound_np, context_dim=context_dim,
+                                   context_encoding=context_encoding)
     constants = {"mask": masks}
     if kind == "affine":
         rng = np.random.default_rng((seed, 1))
@@ -296,5 +306,5 @@ def make_flow(kind: str, dim: int, *, num_layers: int = 10, hidden: int = 64,
         num_bins=num_bins, bound=tuple(float(v) for v in bound_np), depth=depth,
         box=None if box_np is None else (tuple(map(float, box_np[0])),
                                          tuple(map(float, box_np[1]))),
-        seed=seed, context_dim=context_dim, init=init, bijector=bijector, distribution=distribution,
+        seed=seed, context_dim=context_dim, context_encoding=context_encoding, init=init, bijector=bijector, distribution=distribution,
         sample_and_log_prob=sample_and_log_prob, log_prob=log_prob)
