@@ -1,4 +1,4 @@
-"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py, grasp_pose.py, grasp_rankings.py and surrogate_fit.py: bad flags are one-line errors (exit 2), before any work.
+"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py, conditional_mle.py, grasp_pose.py, grasp_rankings.py and surrogate_fit.py: bad flags are one-line errors (exit 2), before any work.
 
 The command lines of each script run in one interpreter (tests/cli_driver.py), each exactly as
 its own command line would."""
@@ -19,6 +19,10 @@ CASES = [
      "with w0 in [0, 1] and epochs > 0, got (2.0, 300.0)"),
     ("benchmarks.gmm_rot", ["--cond_without_curriculum"],
      "gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum"),
+    ("benchmarks.conditional_mle", ["--encodings=x"], "conditional_mle.py: error: --encodings must be integers >= 0, got 'x'"),
+    ("benchmarks.conditional_mle", ["--encodings=0,-1"],
+     "conditional_mle.py: error: --encodings must be integers >= 0, got '0,-1'"),
+    ("benchmarks.conditional_mle", ["--steps=0"], "conditional_mle.py: error: --steps must be >= 1, got 0"),
     ("benchmarks.gmm_rot", ["--cond_without_encoding"],
      "gmm_rot.py: error: --cond_without_encoding needs --cond_context_encoding >= 1"),
     ("benchmarks.gmm_rot", ["--cond_context_encoding=-1"],
