@@ -86,6 +86,8 @@ flags.DEFINE_boolean("cond_without_curriculum", False, "with --cond_curriculum: 
                      "it, in the same invocation (the same-run baseline; its record is 'conditional_without_curriculum')")
 flags.DEFINE_integer("cond_context_encoding", 0, "conditional: Fourier frequencies K of the context features the "
                      "flow's conditioners see (RunConfig.context_encoding; 0: (cos c, sin c) as they are)")
+flags.DEFINE_integer("cond_surrogate_encoding", 0, "conditional: Fourier frequencies K of the context features "
+                     "the surrogate sees (RunConfig.surrogate_context_encoding; 0: as they are)")
 flags.DEFINE_boolean("cond_without_encoding", False, "with --cond_context_encoding: also train the conditional run "
                      "with the features as they are (K = 0) in the same invocation, the same-run baseline")
 flags.DEFINE_integer("quick_epochs", 500, "epochs of both runs under --quick")
@@ -120,7 +122,8 @@ def _cond_config(quick: bool) -> configs.RunConfig:
                             inner_iters=FLAGS.cond_inner_iters, flow_steps=FLAGS.cond_flow_steps,
                             m_projection_from_start=FLAGS.cond_m_from_start,
                             context_curriculum=curriculum, beta_ramp=ramp,
-                            context_encoding=FLAGS.cond_context_encoding, **over)
+                            context_encoding=FLAGS.cond_context_encoding,
+                            surrogate_context_encoding=FLAGS.cond_surrogate_encoding, **over)
 
 
 def _meets(cov, prec):
@@ -232,8 +235,9 @@ def main(argv):
     if FLAGS.cond_without_curriculum and cfg.context_curriculum is None:
         print("gmm_rot.py: error: --cond_without_curriculum needs --cond_curriculum", file=sys.stderr)
         return 2
-    if FLAGS.cond_without_encoding and not cfg.context_encoding:
-        print("gmm_rot.py: error: --cond_without_encoding needs --cond_context_encoding >= 1", file=sys.stderr)
+    if FLAGS.cond_without_encoding and not (cfg.context_encoding or cfg.surrogate_context_encoding):
+        print("gmm_rot.py: error: --cond_without_encoding needs --cond_context_encoding or "
+              "--cond_surrogate_encoding >= 1", file=sys.stderr)
         return 2
     reference_flags = ("quick_buffer" if FLAGS.quick else "cond_buffer", "cond_radius", "cond_beta", "cond_beta_ramp",
                        "cond_flow_steps")
@@ -252,7 +256,7 @@ def main(argv):
     if FLAGS.conditional and FLAGS.cond_without_curriculum:
         runs["conditional_without_curriculum"] = cfg.replace(context_curriculum=None)
     if FLAGS.conditional and FLAGS.cond_without_encoding:
-        runs["conditional_without_encoding"] = cfg.replace(context_encoding=0)
+        runs["conditional_without_encoding"] = cfg.replace(context_encoding=0, surrogate_context_encoding=0)
     if FLAGS.conditional and FLAGS.cond_reference:
         defaults = {name: FLAGS[name].default for name in reference_flags}
         runs["conditional_reference"] = cfg.replace(
@@ -297,8 +301,10 @@ def table(result) -> str:
             label = name.replace("_", " ")
             if name == "conditional" and result[name]["config"].get("context_curriculum"):
                 label += f" (curriculum {tuple(result[name]['config']['context_curriculum'])})"
-            if name == "conditional" and result[name]["config"].get("context_encoding"):
-                label += f" (context encoding K = {result[name]['config']['context_encoding']})"
+            if name == "conditional" and (result[name]["config"].get("context_encoding")
+                                          or result[name]["config"].get("surrogate_context_encoding")):
+                label += (f" (context encoding K = {result[name]['config'].get('context_encoding', 0)} flow, "
+                          f"{result[name]['config'].get('surrogate_context_encoding', 0)} surrogate)")
             lines.append(f"| {label}, seed {r['seed']} | {r['coverage']:.3f} / {r['coverage_min']:.3f} | "
                          f"{r['precision']:.3f} / {r['precision_min']:.3f} | {r['contexts_meeting_goal']}/{j} | "
                          f"{r['evaluations']:,} | {r['evaluations_to_goal_mean'] or '-'} | "

@@ -94,6 +94,8 @@ class RunConfig:
     flow_seed: int = _f(0, "seed of the flow's fixed permutations (static; not swept)")
     context_encoding: int = _f(0, "contextual targets: Fourier frequencies K of the context features the flow's "
                                   "conditioners see, [e, sin(pi k e), cos(pi k e)], k = 1..K (0: e itself)")
+    surrogate_context_encoding: int = _f(0, "contextual targets: Fourier frequencies K of the context features the "
+                                            "surrogate sees (0: the features themselves)")
     # static algorithm settings (TrainConfig)
     batch: int = _f(2000, "samples (reward evaluations) per epoch, N")
     inner_iters: int = _f(12, "surrogate steps per epoch, I")
@@ -182,7 +184,8 @@ MAIN_JOB: Mapping[str, Any] = MappingProxyType(dict(
 _POSITIVE = ("num_layers", "hidden", "depth", "num_bins", "batch", "inner_iters", "flow_steps", "buffer_size",
              "actions_per_context", "epochs",
              "chunk", "checkpoint_every", "keep_checkpoints", "eval_samples", "plot_samples")
-_NON_NEGATIVE = ("pretrain_steps", "weight_groups", "weight_group_elite", "context_encoding")
+_NON_NEGATIVE = ("pretrain_steps", "weight_groups", "weight_group_elite", "context_encoding",
+                 "surrogate_context_encoding")
 
 
 def main_job(**overrides) -> RunConfig:
@@ -424,7 +427,8 @@ def train_config(cfg: RunConfig, **overrides):
               context_curriculum=cfg.context_curriculum, beta_ramp=cfg.beta_ramp, flow_steps=cfg.flow_steps,
               weight_groups=cfg.weight_groups, weight_group_elite=cfg.weight_group_elite,
               reward_floor_quantile=float(cfg.reward_floor_quantile) or None, surrogate_inputs=cfg.surrogate_inputs,
-              anneal_to_posterior=cfg.anneal_to_posterior, action_noise=float(cfg.action_noise))
+              anneal_to_posterior=cfg.anneal_to_posterior, action_noise=float(cfg.action_noise),
+              surrogate_context_encoding=cfg.surrogate_context_encoding)
     kw.update(overrides)
     return TrainConfig(**kw)
 

@@ -37,6 +37,8 @@ import numpy as np
 import optax
 from jax.typing import ArrayLike
 
+from flowps_jax.flows.conditioner import fourier_features
+
 __all__ = ["MLP", "Surrogate", "make_surrogate", "scale_rewards", "floor_rewards", "batch_normalizer", "ACTIVATIONS"]
 
 ACTIVATIONS: dict[str, Callable[[jnp.ndarray], jnp.ndarray]] = {
@@ -146,6 +148,8 @@ def make_surrogate(
     high: Optional[ArrayLike] = None,
     b1: float = 0.9,
     b2: float = 0.999,
+    encoded_tail: int = 0,
+    encoding: int = 0,
 ) -> Surrogate:
     """Builds the surrogate MLP f and its Adam fit.
 
@@ -155,6 +159,10 @@ def make_surrogate(
       activation: one of ACTIVATIONS.
       low, high: (D,) box for the input normalisation (both None: no normalisation).
       b1, b2: Adam moment decay rates.
+      encoded_tail, encoding: with encoding K >= 1, the last ``encoded_tail`` normalised
+        inputs z (a contextual target's context features) enter the MLP as their Fourier
+        features [z, sin(pi k z), cos(pi k z)], k = 1..K (``flows.conditioner.fourier_features``,
+        as the conditional flow's conditioners with ``context_encoding``).
 
     Raises:
       ValueError: naming a bad dim, width, activation or box.
@@ -177,15 +185,24 @@ def make_surrogate(
     else:
         centre, half = np.zeros(dim, np.float32), np.ones(dim, np.float32)
 
+    if not (isinstance(encoded_tail, int) and isinstance(encoding, int) and 0 <= encoded_tail <= dim
+            and encoding >= 0):
+        raise ValueError(f"need 0 <= encoded_tail <= dim and encoding >= 0, got {encoded_tail!r}, {encoding!r}")
     net = MLP(hidden=hidden, activation=activation)
     adam = optax.scale_by_adam(b1=b1, b2=b2)
+    head = dim - encoded_tail
+
+    def features(z):
+        if not (encoding and encoded_tail):
+            return z
+        return jnp.concatenate([z[..., :head], fourier_features(z[..., head:], encoding)], axis=-1)
 
     def init(key: jax.Array):
-        return net.init(key, jnp.zeros((1, dim), jnp.float32))
+        return net.init(key, features(jnp.zeros((1, dim), jnp.float32)))
 
     def apply(params, x: jnp.ndarray, norm=None) -> jnp.ndarray:
         m, h = (centre, half) if norm is None else norm
-        return net.apply(params, (jnp.asarray(x, jnp.float32) - m) / h)
+        return net.apply(params, features((jnp.asarray(x, jnp.float32) - m) / h))
 
     def mse(params, x, r_hat, weights=None, norm=None) -> jnp.ndarray:
         """(Weighted) mean squared error; ``weights`` (N,) >= 0, e.g. a 0/1 mask."""

@@ -378,6 +378,11 @@ class TrainConfig:
       features keep their box normalisation. A policy that has narrowed to a
       small part of the box is then fitted at the scale it spans (project option, METHOD.md §7;
       refused with ``exact_reward_gradient``, which fits no surrogate).
+    surrogate_context_encoding: contextual targets only, K >= 0: the surrogate reads the
+      context features (normalised by their box) as their Fourier features [z, sin(πkz),
+      cos(πkz)], k = 1..K (``surrogate.make_surrogate(encoded_tail=E, encoding=K)``), as the
+      conditional flow's conditioners do with ``make_flow(context_encoding=K)``; 0 (default): z
+      itself. The buffer keeps the features as they are (project option, METHOD.md §9).
     reward_floor_quantile: None (default) or q in (0, 1): step 2 floors the batch's rewards at
       their q-quantile before the σ-scaling (``surrogate.floor_rewards``), so σ and the fit of f
       follow the bulk of the batch, not its far tails; the buffer keeps the raw rewards, and the
@@ -424,6 +429,7 @@ class TrainConfig:
     reward_floor_quantile: Optional[float] = None
     anneal_to_posterior: Optional[tuple] = None
     action_noise: float = 0.0
+    surrogate_context_encoding: int = 0
 
     def __post_init__(self):
         def pos_int(name, minimum=1):
@@ -438,6 +444,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.batch_size={self.batch_size} must be a multiple of "
                              f"actions_per_context={self.actions_per_context}")
         pos_int("pretrain_steps", 0)
+        pos_int("surrogate_context_encoding", 0)
         pos_int("weight_groups", 0)
         pos_int("weight_group_elite", 0)
         q = self.reward_floor_quantile
@@ -609,8 +616,12 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
     box = dict(low=joint_low, high=joint_high) if config.buffer_metric == "box" else {}
     buffer = make_buffer(config.buffer_size, joint_dim, prefilter=config.buffer_prefilter,
                          method=config.buffer_method, **box)
+    if config.surrogate_context_encoding and not contextual:
+        raise ValueError(f"TrainConfig.surrogate_context_encoding={config.surrogate_context_encoding} needs a "
+                         "contextual target")
     surrogate = make_surrogate(joint_dim, hidden=config.surrogate_hidden, activation=config.surrogate_activation,
-                               low=joint_low, high=joint_high)
+                               low=joint_low, high=joint_high, encoded_tail=feature_dim if contextual else 0,
+                               encoding=config.surrogate_context_encoding)
     min_half = 1e-3 * (high - low) / 2.0
     feature_centre = (joint_low[dim:] + joint_high[dim:]) / 2.0
     feature_half = (joint_high[dim:] - joint_low[dim:]) / 2.0

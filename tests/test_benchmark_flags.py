@@ -24,7 +24,7 @@ CASES = [
      "conditional_mle.py: error: --encodings must be integers >= 0, got '0,-1'"),
     ("benchmarks.conditional_mle", ["--steps=0"], "conditional_mle.py: error: --steps must be >= 1, got 0"),
     ("benchmarks.gmm_rot", ["--cond_without_encoding"],
-     "gmm_rot.py: error: --cond_without_encoding needs --cond_context_encoding >= 1"),
+     "gmm_rot.py: error: --cond_without_encoding needs --cond_context_encoding or --cond_surrogate_encoding >= 1"),
     ("benchmarks.gmm_rot", ["--cond_context_encoding=-1"],
      "gmm_rot.py: error: --context_encoding must be an integer >= 0, got -1"),
     ("benchmarks.gmm_rot", ["--quick", "--quick_buffer=0"], "gmm_rot.py: error: --quick_buffer must be >= 1, got 0"),

@@ -241,3 +241,40 @@ def test_batch_surrogate_inputs_normalise_the_actions_by_the_batch_and_the_featu
     batch_features = batch_normalizer(z, ones, 1e-3 * np.ones(4, np.float32))  # the features by the batch too
     assert not all(np.allclose(a, b, atol=1e-4) for a, b in
                    zip(jax.tree.leaves(new.sur_params), jax.tree.leaves(fit(batch_features))))
+
+
+def test_surrogate_context_encoding_reads_the_features_fourier_encoded(target):
+    """surrogate_context_encoding=K: the surrogate's MLP reads [z_x, phi(z_e)] with z the box-normalised
+    (x, e) and phi(z) = [z, sin(pi k z), cos(pi k z)]; the trainer's epoch fit equals one rebuilt with
+    make_surrogate(encoded_tail=E, encoding=K); the buffer keeps the plain features."""
+    from flowps_jax.flows.conditioner import fourier_features
+    from flowps_jax.surrogate import MLP, make_surrogate, scale_rewards
+
+    k = 3
+    flow, trainer = _tiny_trainer(target, pretrain_steps=0, surrogate_context_encoding=k)
+    hyper = default_hyper()
+    state = jax.jit(trainer.init)(jax.random.key(0), hyper)
+    assert state.sur_params["params"]["Dense_0"]["kernel"].shape[0] == 2 + 2 * (1 + 2 * k)
+    new, _ = jax.jit(trainer.epoch)(state, jax.random.key(1))
+    assert new.buffer.x.shape[-1] == 4  # (x, cos c, sin c): the buffer's pairs are not encoded
+    k_fit, _ = jax.random.split(jax.random.key(1))
+    k_c, k_x = jax.random.split(k_fit)
+    c = target.sample_context(k_c, 32)
+    e = target.features(c)
+    x = flow.sample_and_log_prob(state.flow_params, k_x, 32, context=e)[0]
+    z = jnp.concatenate([x, e], axis=-1)
+    low = np.concatenate([np.asarray(target.low, np.float32), np.asarray(target.feature_low, np.float32)])
+    high = np.concatenate([np.asarray(target.high, np.float32), np.asarray(target.feature_high, np.float32)])
+    sur = make_surrogate(4, hidden=(64, 64), low=low, high=high, encoded_tail=2, encoding=k)
+    r_hat = scale_rewards(target.reward(x, c))[0]
+    fitted = jax.jit(lambda: sur.fit(state.sur_params, state.sur_opt_state, z, r_hat, 2, hyper.surrogate_lr,
+                                     weights=jnp.ones(32))[0])()
+    for a, b in zip(jax.tree.leaves(new.sur_params), jax.tree.leaves(fitted)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    zn = (np.asarray(z) - (low + high) / 2) / ((high - low) / 2)
+    manual = MLP(hidden=(64, 64), activation="silu").apply(
+        new.sur_params, jnp.concatenate([zn[:, :2], fourier_features(jnp.asarray(zn[:, 2:]), k)], -1))
+    np.testing.assert_allclose(sur.apply(new.sur_params, z), manual, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="surrogate_context_encoding=2 needs a contextual target"):
+        make_trainer(make_flow("rq_spline", 2, num_layers=2, hidden=8), envs.make_target("gmm"),
+                     TrainConfig(batch_size=8, surrogate_context_encoding=2))

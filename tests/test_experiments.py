@@ -286,7 +286,7 @@ def test_config_validation_and_flags():
            dict(anneal_to_posterior=(0.0, 10.0), unscale=True),
            dict(anneal_to_posterior=(0.0, 10.0), reward_temperature=(10.0, 0.0, 5.0)), dict(surrogate_inputs="whitened"),
            dict(action_noise=-0.01), dict(action_noise=float("inf")), dict(context_encoding=-1),
-           dict(context_encoding=True)]
+           dict(context_encoding=True), dict(surrogate_context_encoding=-2)]
     for kw in bad:
         with pytest.raises(configs.ConfigError):
             configs.validate(configs.RunConfig(**kw))
@@ -295,6 +295,7 @@ def test_config_validation_and_flags():
     del old["flow_lr_decay"], old["tempered_weights"], old["reward_temperature"], old["context_curriculum"], old["beta_ramp"]
     del old["flow_steps"], old["scaled_weights"], old["weight_groups"], old["weight_group_elite"], old["reward_floor_quantile"]
     del old["anneal_to_posterior"], old["surrogate_inputs"], old["action_noise"], old["context_encoding"]
+    del old["surrogate_context_encoding"]
     assert configs.saved_identity(old) == configs.RunConfig().identity()
     assert configs.saved_identity({**old, "bogus": 1})["bogus"] == 1  # unreadable: compared as stored
     with pytest.raises(configs.ConfigError, match="takes no argument"):
