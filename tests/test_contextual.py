@@ -92,6 +92,17 @@ def _tiny_trainer(target, **kw):
     return flow, make_trainer(flow, target, TrainConfig(**cfg))
 
 
+def _epoch_pairs(target, flow, state, key):
+    """The pairs the epoch of ``_tiny_trainer`` (batch 32) draws with ``key``: contexts c, their
+    features e, actions x and the surrogate's joint input z = (x, e)."""
+    k_fit, _ = jax.random.split(key)
+    k_c, k_x = jax.random.split(k_fit)
+    c = target.sample_context(k_c, 32)
+    e = target.features(c)
+    x = flow.sample_and_log_prob(state.flow_params, k_x, 32, context=e)[0]
+    return c, e, x, jnp.concatenate([x, e], axis=-1)
+
+
 def test_trainer_with_contexts_runs_jitted_and_vmapped(target):
     """Two seeds x two betas as one vmapped program: the buffer holds pairs (x, e(c)) whose
     feature part lies on the unit circle, every epoch counts N evaluations, and evaluate
@@ -221,12 +232,7 @@ def test_batch_surrogate_inputs_normalise_the_actions_by_the_batch_and_the_featu
     hyper = default_hyper()
     state = jax.jit(trainer.init)(jax.random.key(0), hyper)
     new, _ = jax.jit(trainer.epoch)(state, jax.random.key(1))
-    k_fit, _ = jax.random.split(jax.random.key(1))
-    k_c, k_x = jax.random.split(k_fit)
-    c = target.sample_context(k_c, 32)
-    e = target.features(c)
-    x = flow.sample_and_log_prob(state.flow_params, k_x, 32, context=e)[0]
-    z = jnp.concatenate([x, e], axis=-1)
+    c, e, x, z = _epoch_pairs(target, flow, state, jax.random.key(1))
     ones = jnp.ones(32)
     low, high = np.asarray(target.low, np.float32), np.asarray(target.high, np.float32)
     m, h = batch_normalizer(x, ones, 1e-3 * (high - low) / 2)
@@ -257,12 +263,7 @@ def test_surrogate_context_encoding_reads_the_features_fourier_encoded(target):
     assert state.sur_params["params"]["Dense_0"]["kernel"].shape[0] == 2 + 2 * (1 + 2 * k)
     new, _ = jax.jit(trainer.epoch)(state, jax.random.key(1))
     assert new.buffer.x.shape[-1] == 4  # (x, cos c, sin c): the buffer's pairs are not encoded
-    k_fit, _ = jax.random.split(jax.random.key(1))
-    k_c, k_x = jax.random.split(k_fit)
-    c = target.sample_context(k_c, 32)
-    e = target.features(c)
-    x = flow.sample_and_log_prob(state.flow_params, k_x, 32, context=e)[0]
-    z = jnp.concatenate([x, e], axis=-1)
+    c, e, x, z = _epoch_pairs(target, flow, state, jax.random.key(1))
     low = np.concatenate([np.asarray(target.low, np.float32), np.asarray(target.feature_low, np.float32)])
     high = np.concatenate([np.asarray(target.high, np.float32), np.asarray(target.feature_high, np.float32)])
     sur = make_surrogate(4, hidden=(64, 64), low=low, high=high, encoded_tail=2, encoding=k)
