@@ -126,17 +126,9 @@ def _shipped(workdir: str) -> str:
 
 
 def _surrogate_of(built):
-    """The run's surrogate f (for a contextual target f(x, features(c)), on the joint box)."""
-    from flowps_jax.surrogate import make_surrogate
-
-    tc = built.trainer.config
-    t = built.target
-    low, high = np.asarray(t.low, np.float32), np.asarray(t.high, np.float32)
-    if envs.is_contextual(t):
-        low = np.concatenate([low, np.asarray(t.feature_low, np.float32)])
-        high = np.concatenate([high, np.asarray(t.feature_high, np.float32)])
-    return make_surrogate(len(low), hidden=tc.surrogate_hidden, activation=tc.surrogate_activation,
-                          low=low, high=high)
+    """The run's surrogate f (for a contextual target f(x, features(c)), on the joint box): the
+    trainer's own, so that every option of its inputs (the context encoding) is the trained one."""
+    return built.trainer.surrogate
 
 
 def surrogate_scores(sur, sur_params, scale, x, features=None):

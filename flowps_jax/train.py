@@ -529,6 +529,8 @@ class Trainer(NamedTuple):
     epoch(state, key) -> (TrainState, metrics dict of scalars)
     run_chunk(state, num_epochs) -> (TrainState, metrics dict of (num_epochs,) arrays)
     evaluate(state, key, num_samples) -> dict of scalars (mixtures: also the (K,) assignment_counts)
+    surrogate: the run's ``surrogate.Surrogate`` (its ``apply(state.sur_params, x)`` scores x, or
+      (x, features(c)) for a contextual target, on the scale of r / state.reward_scale)
     """
 
     init: Callable[[jax.Array, Hyper], TrainState]
@@ -536,6 +538,7 @@ class Trainer(NamedTuple):
     run_chunk: Callable[[TrainState, int], tuple[TrainState, dict]]
     evaluate: Callable[[TrainState, jax.Array, int], dict]
     config: TrainConfig
+    surrogate: Any = None
 
 
 def sanitize_rewards(r: ArrayLike, floor: Optional[float] = None):
@@ -979,4 +982,5 @@ def make_trainer(flow: Any, target: Any, config: TrainConfig = TrainConfig()) ->
         )
         return out
 
-    return Trainer(init=init, epoch=epoch, run_chunk=run_chunk, evaluate=evaluate, config=config)
+    return Trainer(init=init, epoch=epoch, run_chunk=run_chunk, evaluate=evaluate, config=config,
+                   surrogate=surrogate)

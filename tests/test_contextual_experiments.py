@@ -1,4 +1,8 @@
-"""experiments/train.py and sample.py on a contextual target (gmm_rot): a tiny run in process."""
+"""experiments/train.py and sample.py on a contextual target (gmm_rot): a tiny run in process.
+
+The run reads the context Fourier-encoded in both networks (``context_encoding``,
+``surrogate_context_encoding``), so reloading it checks that sample.py rebuilds both as trained
+(the shipped grasp3_pose policy, tests/test_shipped_policies.py, covers the plain features)."""
 
 import json
 
@@ -17,7 +21,8 @@ def run_dir(tmp_path_factory):
     cfg = configs.RunConfig(target="gmm_rot", target_kwargs=dict(num_eval_contexts=3, reference_samples=64),
                             flow="affine", num_layers=2, hidden=8, surrogate_hidden=(8,), batch=32, inner_iters=2,
                             buffer_size=16, decay_epochs=2.0, eval_samples=64, plot_samples=64, pretrain_steps=2,
-                            actions_per_context=2, epochs=4, chunk=2, checkpoint_every=2)
+                            actions_per_context=2, epochs=4, chunk=2, checkpoint_every=2,
+                            context_encoding=2, surrogate_context_encoding=2)
     train_mod.train(cfg, str(workdir), progress=False, log=lambda s: None)
     return workdir
 
