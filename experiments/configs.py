@@ -451,6 +451,10 @@ def build(cfg: RunConfig, **train_overrides) -> Built:
         target = envs.make_target(cfg.target, **dict(cfg.target_kwargs))
     except (ValueError, TypeError) as err:
         raise ConfigError(f"target {cfg.target!r}: {err}") from None
+    for name in ("context_encoding", "surrogate_context_encoding"):
+        if getattr(cfg, name) and not envs.is_contextual(target):
+            raise ConfigError(f"--{name}={getattr(cfg, name)} needs a contextual target (one with a context c, "
+                              f"e.g. gmm_rot or grasp3_pose); {cfg.target!r} has none")
     if cfg.box_low is not None:
         if len(cfg.box_low) != target.dim:
             raise ConfigError(f"the box has {len(cfg.box_low)} dimensions but target {cfg.target!r} has "

@@ -300,8 +300,10 @@ def test_config_validation_and_flags():
     assert configs.saved_identity({**old, "bogus": 1})["bogus"] == 1  # unreadable: compared as stored
     with pytest.raises(configs.ConfigError, match="takes no argument"):
         configs.build(configs.RunConfig(target="gmm", target_kwargs={"n_links": 3}))
-    with pytest.raises(configs.ConfigError, match="context_encoding=3 needs a conditional flow"):
+    with pytest.raises(configs.ConfigError, match="--context_encoding=3 needs a contextual target"):
         configs.build(configs.RunConfig(target="gmm", context_encoding=3))
+    with pytest.raises(configs.ConfigError, match="--surrogate_context_encoding=2 needs a contextual target"):
+        configs.build(configs.RunConfig(target="gmm", surrogate_context_encoding=2))
     built = configs.build(configs.RunConfig(target="gmm_rot", context_encoding=3, num_layers=2, batch=8))
     assert built.flow.context_encoding == 3  # features (cos c, sin c) -> 2 (1 + 2 * 3) = 14 inputs
     assert built.flow.init(jax.random.key(0))["coupling"]["hidden"][0]["w"].shape[1] == 2 + 14  # x (D = 2) and the 14 context features
