@@ -47,7 +47,7 @@ import envs
 from benchmarks.curves import chunks, first_meeting, float_tuple
 from experiments import configs
 from experiments.records import write_json
-from experiments.sample import _surrogate_of, retry_outcomes, success_fn, surrogate_scores
+from experiments.sample import retry_outcomes, success_fn, surrogate_scores
 from flowps_jax.train import make_trainer
 
 FLAGS = flags.FLAGS
@@ -103,7 +103,7 @@ def recheck(built, state, contexts, key) -> tuple[dict, list, list]:
     figure's panels at the first FIGURE_POSES poses, and there (c, the top grasp by surrogate as grasp7
     in the world frame, its success))."""
     target, flow = built.target, built.flow
-    sur = _surrogate_of(built)
+    sur = built.trainer.surrogate
     n = FLAGS.recheck_samples
 
     @jax.jit

@@ -105,7 +105,7 @@ def compare(policy: str, built, state, retry_seeds, smooth_seeds, log=print) -> 
                                log=lambda s: None)
     x, success = arrays["x"], arrays["success"]
     succ = sample_mod.success_fn(target)
-    score = jax.jit(functools.partial(sample_mod.surrogate_scores, sample_mod._surrogate_of(built),
+    score = jax.jit(functools.partial(sample_mod.surrogate_scores, built.trainer.surrogate,
                                       state.sur_params, state.reward_scale))
     k = FLAGS.top_k
     rows = {"surrogate": [dict(idx=np.argsort(-arrays["surrogate"], kind="stable")[:k])]}

@@ -125,12 +125,6 @@ def _shipped(workdir: str) -> str:
     return shipped if os.path.isdir(shipped) else workdir
 
 
-def _surrogate_of(built):
-    """The run's surrogate f (for a contextual target f(x, features(c)), on the joint box): the
-    trainer's own, so that every option of its inputs (the context encoding) is the trained one."""
-    return built.trainer.surrogate
-
-
 def surrogate_scores(sur, sur_params, scale, x, features=None):
     """s·f(x) (N,) of samples x (N, D), the surrogate in the units of r; for a contextual run
     s·f(x, e) at one context's features e (E,), the surrogate's input being (x_n, e) per row."""
@@ -375,7 +369,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         x, log_p = jax.jit(flow.sample_and_log_prob, static_argnums=2)(params, key, num_samples)
     else:
         x, log_p = jax.jit(lambda p, k: flow.sample_and_log_prob(p, k, num_samples, **flow_kw))(params, key)
-    score = jax.jit(functools.partial(surrogate_scores, _surrogate_of(built), state.sur_params, state.reward_scale,
+    score = jax.jit(functools.partial(surrogate_scores, built.trainer.surrogate, state.sur_params, state.reward_scale,
                                       features=None if c is None else features[0]))
     arrays = dict(x=np.asarray(x), log_prob=np.asarray(log_p), surrogate=np.asarray(score(x)))
     if c is not None:

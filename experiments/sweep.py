@@ -465,7 +465,7 @@ def _top_k_retries(cfg, program: _Program, host, *, top_k: int, retries: int, no
     succ = sample_lib.success_fn(built.target)
     if succ is None:
         return {}
-    flow, sur, target = built.flow, sample_lib._surrogate_of(built), built.target
+    flow, sur, target = built.flow, built.trainer.surrogate, built.target
 
     def ranked(state):
         x, _ = flow.sample_and_log_prob(state.flow_params, jax.random.fold_in(state.key, 3), cfg.eval_samples)

@@ -538,7 +538,7 @@ class Trainer(NamedTuple):
     run_chunk: Callable[[TrainState, int], tuple[TrainState, dict]]
     evaluate: Callable[[TrainState, jax.Array, int], dict]
     config: TrainConfig
-    surrogate: Any = None
+    surrogate: Any
 
 
 def sanitize_rewards(r: ArrayLike, floor: Optional[float] = None):

@@ -16,7 +16,7 @@ import pytest
 
 import envs
 from envs.grasp import expand_grasp3, reference_rollout
-from experiments.sample import _surrogate_of, load_run, surrogate_scores
+from experiments.sample import load_run, surrogate_scores
 
 MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
 SHIPPED = [name for name in envs.GRASP_TARGET_NAMES if os.path.isdir(os.path.join(MODELS, name))]
@@ -37,7 +37,7 @@ def test_shipped_policy_top_samples_succeed(name):
     sample = jax.jit(built.flow.sample_and_log_prob, static_argnums=2)
     x, log_p = sample(state.flow_params, jax.random.key(0), 512)
     assert np.all(np.isfinite(np.asarray(log_p)))
-    f = np.asarray(jax.jit(_surrogate_of(built).apply)(state.sur_params, x))
+    f = np.asarray(jax.jit(built.trainer.surrogate.apply)(state.sur_params, x))
     top = np.argsort(-f, kind="stable")[:10]
     x7 = np.asarray(expand_grasp3(x)) if name == "grasp3" else np.asarray(x)
     _, success, _ = reference_rollout(x7)  # every attempt on its own: the top-10's are a subset
@@ -140,7 +140,7 @@ def _pose_samples(built, state, c, n, key):
     e = built.target.features(jnp.asarray(c)[None])[0]
     draw = jax.jit(lambda p, k: built.flow.sample_and_log_prob(p, k, n, context=e))
     x, log_p = draw(state.flow_params, key)
-    f = jax.jit(lambda p, y: surrogate_scores(_surrogate_of(built), p, 1.0, y, e))(state.sur_params, x)
+    f = jax.jit(lambda p, y: surrogate_scores(built.trainer.surrogate, p, 1.0, y, e))(state.sur_params, x)
     return np.asarray(x), np.asarray(log_p), np.asarray(f)
 
 
