@@ -34,7 +34,6 @@ from absl import app, flags
 
 import envs
 from envs.contextual import rotate
-from envs.targets import gmm_components
 from experiments.records import write_json
 from flowps_jax.flows import make_flow
 
@@ -55,20 +54,8 @@ flags.DEFINE_integer("seed", 0, "seed of the initial parameters and the sample s
 
 def gmm_entropy(n: int = 200_000, seed: int = 0) -> float:
     """Monte-Carlo entropy of the gmm (nats): -E log q(x), the NLL of a perfect fit."""
-    target = envs.make_target("gmm")
-    x = np.asarray(_draw_gmm(jax.random.key(seed), n)[0])
-    return float(-np.mean(np.asarray(target.reward(jnp.asarray(x)))))
-
-
-def _draw_gmm(key, n):
-    means, covs = gmm_components()
-    means = jnp.asarray(means, jnp.float32)
-    chol = jnp.asarray(np.linalg.cholesky(covs), jnp.float32)
-    k1, k2, k3 = jax.random.split(key, 3)
-    comp = jax.random.randint(k1, (n,), 0, means.shape[0])
-    y = means[comp] + jnp.einsum("nij,nj->ni", chol[comp], jax.random.normal(k2, (n, 2)))
-    c = jax.random.uniform(k3, (n, 1), jnp.float32, 0.0, 2.0 * np.pi)
-    return y, c
+    gmm = envs.make_target("gmm")
+    return float(-jnp.mean(gmm.reward(gmm.sample(jax.random.key(seed), n))))
 
 
 def fit(encoding: int, log) -> dict:
@@ -77,14 +64,16 @@ def fit(encoding: int, log) -> dict:
     flow = make_flow("rq_spline", 2, num_layers=FLAGS.layers, hidden=FLAGS.hidden, num_bins=FLAGS.bins,
                      bound=10.0, box=(target.low, target.high), context_dim=target.feature_dim,
                      context_encoding=encoding)
+    gmm = target.info["base"]  # the unrotated gmm: its exact sampler (envs.targets.mixture_sample)
     opt = optax.adam(FLAGS.lr)
     params = flow.init(jax.random.key(FLAGS.seed))
     state = opt.init(params)
 
     @jax.jit
     def step(params, state, key):
-        y, c = _draw_gmm(key, FLAGS.batch)
-        x = rotate(y, c[:, 0])
+        k_x, k_c = jax.random.split(key)
+        c = target.sample_context(k_c, FLAGS.batch)
+        x = rotate(gmm.sample(k_x, FLAGS.batch), c[:, 0])
         loss, grad = jax.value_and_grad(
             lambda p: -jnp.mean(flow.log_prob(p, x, context=target.features(c))))(params)
         updates, state = opt.update(grad, state, params)
