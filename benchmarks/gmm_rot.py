@@ -16,7 +16,8 @@
   without it as a same-run baseline (record ``conditional_without_curriculum``), the two
   programs taking turns every ``--every`` epochs; ``--cond_reference`` adds, in the same way,
   the run with the buffer's and the M-projection's flags (``--quick_buffer`` or ``--cond_buffer``,
-  ``--cond_radius``, ``--cond_beta``, ``--cond_beta_ramp``, ``--cond_flow_steps``) at their defaults
+  ``--cond_radius``, ``--cond_beta``, ``--cond_beta_ramp``, ``--cond_flow_steps``) and the flow's
+  schedule flags (``--cond_alpha_end``, ``--cond_flow_lr_decay``) at their defaults
   (record ``conditional_reference``), the same-run baseline of a change to them;
 * baseline: the unconditional method (the README main job's settings, ``configs.MAIN_JOB``)
   trained separately at each of the first ``--baseline_contexts`` held-out contexts
@@ -67,6 +68,9 @@ flags.DEFINE_integer("cond_hidden", 128, "conditional: width of the flow's condi
 flags.DEFINE_integer("cond_layers", 8, "conditional: coupling layers")
 flags.DEFINE_string("cond_surrogate", "256,256", "conditional: surrogate hidden widths")
 flags.DEFINE_integer("cond_buffer", 1024, "conditional: buffer size (pairs)")
+flags.DEFINE_float("cond_alpha_end", 0.5, "conditional: the entropy weight alpha after its ramp from 0.9 (main job: 0.5)")
+flags.DEFINE_string("cond_flow_lr_decay", "", "conditional: start,length,factor of the flow's learning-rate decay "
+                    "(TrainConfig.flow_lr_decay; empty: constant, the main job's)")
 flags.DEFINE_float("cond_beta", 20.0, "conditional: M-projection weight")
 flags.DEFINE_float("cond_radius", 0.01, "conditional: duplicate radius of the buffer in the joint box of (x, e(c)) "
                    "(main job: 0.01)")
@@ -117,8 +121,9 @@ def _cond_config(quick: bool) -> configs.RunConfig:
     p_c = configs.pc_of_radius(FLAGS.cond_radius)
     curriculum = float_tuple("cond_curriculum", FLAGS.cond_curriculum, "w0,epochs")
     ramp = float_tuple("cond_beta_ramp", FLAGS.cond_beta_ramp, "f0,length")
+    lr_decay = float_tuple("cond_flow_lr_decay", FLAGS.cond_flow_lr_decay, "start,length,factor")
     return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
-                            beta=FLAGS.cond_beta, p_c=p_c, actions_per_context=FLAGS.cond_actions,
+                            beta=FLAGS.cond_beta, alpha_end=FLAGS.cond_alpha_end, flow_lr_decay=lr_decay, p_c=p_c, actions_per_context=FLAGS.cond_actions,
                             inner_iters=FLAGS.cond_inner_iters, flow_steps=FLAGS.cond_flow_steps,
                             m_projection_from_start=FLAGS.cond_m_from_start,
                             context_curriculum=curriculum, beta_ramp=ramp,
@@ -240,7 +245,7 @@ def main(argv):
               "--cond_surrogate_encoding >= 1", file=sys.stderr)
         return 2
     reference_flags = ("quick_buffer" if FLAGS.quick else "cond_buffer", "cond_radius", "cond_beta", "cond_beta_ramp",
-                       "cond_flow_steps")
+                       "cond_flow_steps", "cond_alpha_end", "cond_flow_lr_decay")
     if FLAGS.cond_reference and all(FLAGS[name].using_default_value for name in reference_flags):
         print(f"gmm_rot.py: error: --cond_reference needs one of --{', --'.join(reference_flags)} away from its default",
               file=sys.stderr)
@@ -261,7 +266,8 @@ def main(argv):
         defaults = {name: FLAGS[name].default for name in reference_flags}
         runs["conditional_reference"] = cfg.replace(
             buffer_size=defaults[reference_flags[0]], beta=defaults["cond_beta"],
-            p_c=configs.pc_of_radius(defaults["cond_radius"]), beta_ramp=None, flow_steps=defaults["cond_flow_steps"])
+            p_c=configs.pc_of_radius(defaults["cond_radius"]), beta_ramp=None, flow_steps=defaults["cond_flow_steps"],
+            alpha_end=defaults["cond_alpha_end"], flow_lr_decay=None)
     # The conditional runs take turns every --every epochs (the same load on each); every
     # record is written as it comes, so a run cut short keeps its curve so far.
     pending = {name: run_conditional(c, seeds, FLAGS.every, FLAGS.eval_samples, log, name) for name, c in runs.items()}

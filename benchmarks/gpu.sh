@@ -23,6 +23,8 @@
 #                                                    #   s into each; $OUT/noise7_<eta>_results.json (the sweep's final yardsticks)
 #   bash benchmarks/gpu.sh pose7 SECONDS             # grasp7_pose trained on MJX (resumable, gpu_runs/pose7), then re-checked
 #   bash benchmarks/gpu.sh gmmrot SECONDS            # gmm_rot's full run, context encoding GR_K (4) against none, and the baseline
+#   bash benchmarks/gpu.sh gmmrotv SECONDS           # gmm_rot's conditional run once per flag set of GR_VARIANTS
+#                                                    #   (';'-separated, the first the baseline), GR_FLAGS added to each
 #   bash benchmarks/gpu.sh pose SECONDS              # grasp_pose: one grasp3_pose policy for every brick pose (MJX,
 #                                                    #   POSE_FLAGS added) against a run per pose; $OUT/grasp_pose.json
 #   bash benchmarks/gpu.sh sim SECONDS               # grasp_sim benchmark (simulator alone)
@@ -47,7 +49,7 @@ set -u
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 export PYTHONUNBUFFERED=1
-usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|noise7|pose7|gmmrot|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
+usage="usage: bash benchmarks/gpu.sh wheels|tests|quick|train7|train3|screen7|long7|late7|noise7|pose7|gmmrot|gmmrotv|pose|sim|physics|step7|profile|sample|results|sweeps|tf32 [ARGS]"
 [ $# -ge 1 ] || { echo "gpu.sh: error: no job; $usage" >&2; exit 2; }
 phase=$1; shift
 
@@ -64,7 +66,7 @@ fi
 needs() { local name=$1 n=$2; shift 2; [ $# -ge "$n" ] || { echo "gpu.sh: error: $name needs $n argument(s); $usage" >&2; exit 2; }; }
 case $phase in
   tests|quick) ;;
-  train7|train3|screen7|long7|late7|noise7|pose7|gmmrot|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
+  train7|train3|screen7|long7|late7|noise7|pose7|gmmrot|gmmrotv|pose|sim|physics|step7|profile|sample|results|sweeps|tf32) needs "$phase" 1 "$@" ;;
   *) echo "gpu.sh: error: unknown job $phase; $usage" >&2; exit 2 ;;
 esac
 
@@ -214,6 +216,22 @@ case $phase in
     # unconditional method at 20 held-out contexts; GR_FLAGS added; $OUT/gmm_rot/gmm_rot.json as it goes
     timeout "$1" python3 -m benchmarks.gmm_rot --cond_context_encoding=${GR_K:-4} --cond_without_encoding \
       ${GR_FLAGS:-} --out="$out/gmm_rot" 2>&1 | grep -v -i warp | tee "$out/gmm_rot.log" | tail -n 16
+    ;;
+  gmmrotv)
+    # gmm_rot's conditional run (no twin, no baseline) once per ';'-separated flag set of GR_VARIANTS, one after
+    # the other, GR_FLAGS added to each (the first set is the same-run baseline of the others; an empty set is
+    # GR_FLAGS alone); $OUT/gmm_rot_<i>/gmm_rot.json, a summary line per variant; stops at SECONDS in all
+    end=$((SECONDS + $1)); i=0
+    IFS=';' read -r -a variants <<< "${GR_VARIANTS:-}"
+    for v in "${variants[@]}"; do
+      left=$((end - SECONDS)); [ "$left" -gt 30 ] || { echo "gmmrotv: no time left for variant $i ($v)"; break; }
+      echo "== variant $i: ${GR_FLAGS:-} $v"
+      # shellcheck disable=SC2086
+      timeout "$left" python3 -m benchmarks.gmm_rot --baseline_contexts=0 --cond_context_encoding=${GR_K:-4} \
+        ${GR_FLAGS:-} $v --out="$out/gmm_rot_$i" 2>&1 | grep -v -i warp > "$out/gmm_rot_$i.log"
+      grep -E "^\| conditional" "$out/gmm_rot_$i.log" | tail -n 4
+      i=$((i + 1))
+    done
     ;;
   pose)
     timeout "$1" python3 -m benchmarks.grasp_pose --backend=mjx --out="$out" ${POSE_FLAGS:-} 2>&1 | grep -v -i warp \

@@ -30,11 +30,13 @@ CASES = [
     ("benchmarks.gmm_rot", ["--quick", "--quick_buffer=0"], "gmm_rot.py: error: --quick_buffer must be >= 1, got 0"),
     ("benchmarks.gmm_rot", ["--quick", "--cond_reference", "--cond_buffer=2048"],
      "gmm_rot.py: error: --cond_reference needs one of --quick_buffer, --cond_radius, --cond_beta, --cond_beta_ramp, "
-     "--cond_flow_steps away from its default"),
+     "--cond_flow_steps, --cond_alpha_end, --cond_flow_lr_decay away from its default"),
     ("benchmarks.gmm_rot", ["--cond_beta_ramp=0.1"], "gmm_rot.py: error: --beta_ramp must be f0,length with f0 in (0, 1] "
      "and length > 0, got (0.1,)"),
     ("benchmarks.gmm_rot", ["--cond_beta_ramp=x,3"], "gmm_rot.py: error: --cond_beta_ramp must be f0,length, got 'x,3'"),
     ("benchmarks.gmm_rot", ["--cond_flow_steps=0"], "gmm_rot.py: error: --flow_steps must be a positive integer, got 0"),
+    ("benchmarks.gmm_rot", ["--cond_flow_lr_decay=1,2"], "gmm_rot.py: error: --flow_lr_decay must be start,length,factor "
+     "with start >= 0, length > 0 and factor in (0, 1], got (1.0, 2.0)"),
     ("benchmarks.grasp_pose", ["--epochs=0"], "grasp_pose.py: error: --epochs must be >= 1, got 0"),
     ("benchmarks.grasp_pose", ["--seeds=a"], "grasp_pose.py: error: --seeds and --surrogate must be comma-separated "
      "integers, got 'a' and '128,128'"),
