@@ -21,7 +21,7 @@
 #   bash benchmarks/gpu.sh noise7 SECONDS            # grasp7 as models/grasp7 trains it (1,000 epochs, N7_SEEDS 0,1,2,3 in one
 #                                                    #   program), once per --action_noise of N7_NOISE (0,0.01); stops SECONDS/2 - 15
 #                                                    #   s into each; $OUT/noise7_<eta>_results.json (the sweep's final yardsticks)
-#   bash benchmarks/gpu.sh pose7 SECONDS             # grasp7_pose trained on MJX (resumable, gpu_runs/pose7), then re-checked
+#   bash benchmarks/gpu.sh pose7 SECONDS             # grasp7_pose trained on MJX (resumable, gpu_runs/P7_NAME), then re-checked
 #   bash benchmarks/gpu.sh gmmrot SECONDS            # gmm_rot's full run, context encoding GR_K (4) against none, and the baseline
 #   bash benchmarks/gpu.sh gmmrotv SECONDS           # gmm_rot's conditional run once per flag set of GR_VARIANTS
 #                                                    #   (';'-separated, the first the baseline), GR_FLAGS added to each
@@ -194,21 +194,24 @@ case $phase in
   pose7)
     # grasp7_pose (the 7-DOF grasp, the brick's pose as a context) on MJX: experiments.train, seed P7_SEED (1),
     # models/grasp7's loss and reward, P7_EPOCHS (3,000) x 2,000 attempts, alpha 1.0 -> 0.5 over P7_DECAY (300), the
-    # flow rate decayed by P7_LR_DECAY (2000,1000,0.05); resumes from gpu_runs/pose7 (carried; checkpoints every 50
-    # epochs), training stops P7_RECHECK_S (150) s before SECONDS; once it has finished, the re-check at the 100
-    # held-out poses (benchmarks.grasp_pose --policy, MJX) into $OUT/pose7_recheck; the work directory comes back as
-    # $OUT/pose7.tar
-    train pose7 $(($1 - ${P7_RECHECK_S:-150})) --target=grasp7_pose \
+    # flow rate decayed by P7_LR_DECAY (2000,1000,0.05), P7_FLAGS added (e.g. --context_encoding=4); resumes from
+    # gpu_runs/P7_NAME (pose7; carried; checkpoints every 50 epochs), training stops P7_RECHECK_S (150) s before
+    # SECONDS; once it has finished, the re-check at the 100 held-out poses (benchmarks.grasp_pose --policy, MJX)
+    # into $OUT/P7_NAME_recheck; the work directory comes back as $OUT/P7_NAME.tar
+    p7=${P7_NAME:-pose7}
+    # shellcheck disable=SC2086
+    train "$p7" $(($1 - ${P7_RECHECK_S:-150})) --target=grasp7_pose \
       --target_kwargs=success_low=0.0001,reward_l=0.009,reward_v=0.000025 --seed=${P7_SEED:-1} \
       --epochs=${P7_EPOCHS:-3000} --decay_epochs=${P7_DECAY:-300} --beta=3 --flow_lr=0.0003 --unscale --batch=2000 \
-      --hidden=128 --surrogate_hidden=128,128 --buffer_size=512 --flow_lr_decay=${P7_LR_DECAY:-2000,1000,0.05}
-    echo "rc=${PIPESTATUS[0]} (124: timed out; rerun with gpu_runs/pose7 carried to go on)"
-    cp gpu_runs/pose7/metrics.jsonl "$out/pose7_metrics.jsonl" 2>/dev/null
-    if [ -f gpu_runs/pose7/metrics.json ]; then
-      timeout "${P7_RECHECK_S:-150}" python3 -m benchmarks.grasp_pose --policy=gpu_runs/pose7 --backend=mjx \
-        --out="$out/pose7_recheck" 2>&1 | grep -v -i warp | tee "$out/pose7_recheck.log" | tail -n 12
+      --hidden=128 --surrogate_hidden=128,128 --buffer_size=512 --flow_lr_decay=${P7_LR_DECAY:-2000,1000,0.05} \
+      ${P7_FLAGS:-}
+    echo "rc=${PIPESTATUS[0]} (124: timed out; rerun with gpu_runs/$p7 carried to go on)"
+    cp "gpu_runs/$p7/metrics.jsonl" "$out/${p7}_metrics.jsonl" 2>/dev/null
+    if [ -f "gpu_runs/$p7/metrics.json" ]; then
+      timeout "${P7_RECHECK_S:-150}" python3 -m benchmarks.grasp_pose --policy="gpu_runs/$p7" --backend=mjx \
+        --out="$out/${p7}_recheck" 2>&1 | grep -v -i warp | tee "$out/${p7}_recheck.log" | tail -n 12
     fi
-    tar -cf "$out/pose7.tar" -C gpu_runs pose7
+    tar -cf "$out/$p7.tar" -C gpu_runs "$p7"
     ;;
   gmmrot)
     # benchmarks/contexts.md's full run: gmm_rot, 4 seeds x 3,000 epochs x 2,000 pairs, the conditioners reading
