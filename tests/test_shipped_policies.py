@@ -173,6 +173,30 @@ def test_shipped_pose_policy_grasps_at_held_out_poses(pose_run):
     assert top10 >= POSE_MIN_TOP10, f"top-10 by surrogate at the four poses succeeded {top10:.2f}"
 
 
+# The 7-DOF pose policy (models/grasp7_pose, trained 3,000 epochs x 2,000 attempts on MJX on an H200):
+# its own samples succeed about 0.3 of the time (0.314 over the 100 held-out poses in plain MuJoCo),
+# its top-10 by surrogate far more often (0.885 of 200 at 20 of the poses, one try each). At the
+# four poses below with these keys, on the 2-core CPU that shipped it: policy samples 0.297 /
+# 0.324 / 0.312 / 0.203 (0.284 pooled; the floor 0.2 is 6 standard errors below), top-10s 38 of 40.
+POSE7_DIR = os.path.join(MODELS, "grasp7_pose")
+POSE7_MIN_POLICY = 0.2
+POSE7_MIN_TOP10 = 0.7
+
+
+@pytest.mark.skipif(not os.path.isdir(POSE7_DIR), reason="no shipped grasp7 pose policy in models/")
+def test_shipped_grasp7_pose_policy_grasps_at_held_out_poses():
+    cfg, built, state = load_run(POSE7_DIR, "mujoco")
+    assert cfg.target == "grasp7_pose"
+    contexts = built.target.eval_contexts[list(POSE_IDX)]
+    draws = [_pose_samples(built, state, c, 256, jax.random.key(j)) for j, c in enumerate(contexts)]
+    assert all(np.all(np.isfinite(log_p)) for _, log_p, _ in draws)
+    _, success, _ = reference_rollout(np.concatenate([x for x, _, _ in draws]), c=np.repeat(contexts, 256, axis=0))
+    success = success.reshape(len(POSE_IDX), 256)
+    assert success.mean() >= POSE7_MIN_POLICY, f"policy samples succeeded {success.mean():.3f} at the four poses"
+    top10 = np.mean([success[j][np.argsort(-f, kind="stable")[:10]] for j, (_, _, f) in enumerate(draws)])
+    assert top10 >= POSE7_MIN_TOP10, f"top-10 by surrogate at the four poses succeeded {top10:.2f}"
+
+
 def test_shipped_pose_policy_reproduces_its_recorded_samples(pose_run):
     ref = np.load(REFERENCE)
     _, built, state = pose_run
