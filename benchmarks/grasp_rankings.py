@@ -87,22 +87,25 @@ def _retry_rates(succ, x, target, idx, seeds) -> list[float]:
 
 
 def load_policy(policy: str):
-    """(Built, TrainState) of a grasp policy; ConfigError / CheckpointError (one line) otherwise."""
-    cfg, built, state = sample_mod.load_run(policy, FLAGS.simulator)
-    if cfg.target not in envs.GRASP_TARGET_NAMES:
+    """(cfg, Built, TrainState) of a grasp policy (``experiments.sample.load_run``);
+    ConfigError / CheckpointError (one line) otherwise."""
+    run = sample_mod.load_run(policy, FLAGS.simulator)
+    if run[0].target not in envs.GRASP_TARGET_NAMES:
         raise configs.ConfigError(f"--policies takes grasp policies ({', '.join(envs.GRASP_TARGET_NAMES)}); "
-                                  f"{policy} trained {cfg.target!r}")
-    return built, state
+                                  f"{policy} trained {run[0].target!r}")
+    return run
 
 
-def compare(policy: str, built, state, retry_seeds, smooth_seeds, log=print) -> dict:
-    """The three rankings of one policy's samples (module docstring): a JSON-ready dict."""
+def compare(policy: str, run, retry_seeds, smooth_seeds, log=print) -> dict:
+    """The three rankings of one policy's samples (module docstring), ``run`` its
+    ``load_policy``: a JSON-ready dict."""
     name = policy.strip().rstrip("/").replace("/", "_")
     t0 = time.time()
+    _, built, state = run
     target = built.target
     arrays = sample_mod.sample(policy, num_samples=FLAGS.num_samples, reevaluate=True,
                                out=os.path.join(FLAGS.out, name, "samples.npz"), simulator=FLAGS.simulator,
-                               log=lambda s: None)
+                               log=lambda s: None, run=run)
     x, success = arrays["x"], arrays["success"]
     succ = sample_mod.success_fn(target)
     score = jax.jit(functools.partial(sample_mod.surrogate_scores, built.trainer.surrogate,
@@ -160,12 +163,15 @@ def main(argv):
                                                                 "oracle_retries", "oracle_seed", "simulator")},
                       device=f"{platform.processor() or platform.machine()}, jax {jax.__version__} "
                              f"{jax.default_backend()}", results=[])
-        for policy, (built, state) in zip(policies, loaded):
-            record["results"].append(compare(policy, built, state, retry_seeds, smooth_seeds))
+        for policy, run in zip(policies, loaded):
+            record["results"].append(compare(policy, run, retry_seeds, smooth_seeds))
             write_json(os.path.join(FLAGS.out, "grasp_rankings.json"), record)
-    except (configs.ConfigError, ckpt.CheckpointError) as err:
+    except configs.ConfigError as err:
         print(f"grasp_rankings.py: error: {err}", file=sys.stderr)
         return 2
+    except ckpt.CheckpointError as err:  # as experiments.sample: an unreadable policy exits 1
+        print(f"grasp_rankings.py: error: {err}", file=sys.stderr)
+        return 1
     print(_table(record["results"]))
     return 0
 

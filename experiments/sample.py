@@ -327,8 +327,11 @@ def _ranking_md(rows_a, rows_b) -> str:
 def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, reevaluate: bool = False,
            top_k: int = 0, retries: int = 10, retry_noise: float = 0.01, render: bool = False, seed: int = 0,
            eval_batch: int = 500, simulator: str | None = None, context=None, retry_by_dim: bool = False,
-           smoothed_ranking: int = 0, log: Callable[[str], None] = print) -> dict:
-    """Samples (and re-evaluates, ranks, renders) the policy of ``workdir``; returns the npz arrays."""
+           smoothed_ranking: int = 0, log: Callable[[str], None] = print, run: tuple | None = None) -> dict:
+    """Samples (and re-evaluates, ranks, renders) the policy of ``workdir``; returns the npz arrays.
+
+    ``run``: the (cfg, built, state) that ``load_run(workdir, simulator)`` returns, for a caller
+    that has loaded the policy already (it is not loaded again)."""
     for name, v in (("num_samples", num_samples), ("retries", retries), ("eval_batch", eval_batch)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise configs.ConfigError(f"--{name} must be a positive integer, got {v!r}")
@@ -349,7 +352,7 @@ def sample(workdir: str, *, num_samples: int = 2000, out: str | None = None, ree
         raise configs.ConfigError(f"--retry_noise must be >= 0, got {retry_noise!r}")
     from flowps_jax import plotting  # matplotlib only once there is something to draw
 
-    cfg, built, state = load_run(workdir, simulator)
+    cfg, built, state = run if run is not None else load_run(workdir, simulator)
     target, flow = built.target, built.flow
     c = parse_context(context, target)
     flow_kw = {}

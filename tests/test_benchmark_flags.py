@@ -1,4 +1,4 @@
-"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py, conditional_mle.py, grasp_pose.py, grasp_rankings.py and surrogate_fit.py: bad flags are one-line errors (exit 2), before any work.
+"""benchmarks/sweep.py, sensitivity.py, gmm_rot.py, conditional_mle.py, grasp_pose.py, grasp_rankings.py and surrogate_fit.py: bad flags are one-line errors (exit 2; an unreadable policy exits 1), before any work.
 
 The command lines of each script run in one interpreter (tests/cli_driver.py), each exactly as
 its own command line would."""
@@ -57,7 +57,7 @@ CASES = [
     ("benchmarks.grasp_rankings", ["--num_samples=10"], "grasp_rankings.py: error: --top_k must be at most "
      "--num_samples=10, got 25"),
     ("benchmarks.grasp_rankings", ["--policies=/nonexistent/run"], "grasp_rankings.py: error: no run directory "
-     "/nonexistent/run"),
+     "/nonexistent/run", 1),  # an unreadable policy exits 1, as in experiments.sample
     ("benchmarks.surrogate_fit", ["--epochs=0"], "surrogate_fit.py: error: --epochs must be a positive integer, got 0"),
     ("benchmarks.surrogate_fit", ["--std=1,x"], "surrogate_fit.py: error: --std must be comma-separated numbers, got '1,x'"),
     ("benchmarks.surrogate_fit", ["--target=gmm", "--target_kwargs=", "--mean=0,0,0"],
@@ -70,16 +70,16 @@ def results():
     """(exit code, stdout, stderr) of every case, one driver process per script."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     out = {}
-    for module in dict.fromkeys(m for m, _, _ in CASES):
-        picked = [i for i, (m, _, _) in enumerate(CASES) if m == module]
+    for module in dict.fromkeys(m for m, *_ in CASES):
+        picked = [i for i, (m, *_) in enumerate(CASES) if m == module]
         out.update(zip(picked, drive(module, [CASES[i][1] for i in picked], env, timeout=240)))
     return out
 
 
-@pytest.mark.parametrize("case", range(len(CASES)), ids=[f"{m.split('.')[-1]} {' '.join(a)}" for m, a, _ in CASES])
+@pytest.mark.parametrize("case", range(len(CASES)), ids=[f"{m.split('.')[-1]} {' '.join(a)}" for m, a, *_ in CASES])
 def test_bad_flags_are_one_line_errors(case, results):
-    _, _, message = CASES[case]
+    _, _, message, *expected = CASES[case]
     code, _, err = results[case]
-    assert code == 2
+    assert code == (expected[0] if expected else 2)
     assert err.strip().splitlines()[-1] == message
     assert "Traceback" not in err
