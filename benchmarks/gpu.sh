@@ -222,10 +222,11 @@ case $phase in
     ;;
   gmmrotv)
     # gmm_rot's conditional run (no twin, no baseline) once per ';'-separated flag set of GR_VARIANTS, one after
-    # the other, GR_FLAGS added to each (the first set is the same-run baseline of the others; an empty set is
-    # GR_FLAGS alone); $OUT/gmm_rot_<i>/gmm_rot.json, a summary line per variant; stops at SECONDS in all
+    # the other, GR_FLAGS added to each (the first set is the same-run baseline of the others; an empty set, or no
+    # GR_VARIANTS, is GR_FLAGS alone); $OUT/gmm_rot_<i>/gmm_rot.json, a summary line per variant; stops at SECONDS in all
     end=$((SECONDS + $1)); i=0
     IFS=';' read -r -a variants <<< "${GR_VARIANTS:-}"
+    [ "${#variants[@]}" -gt 0 ] || variants=("")  # no GR_VARIANTS: the one run of GR_FLAGS
     for v in "${variants[@]}"; do
       left=$((end - SECONDS)); [ "$left" -gt 30 ] || { echo "gmmrotv: no time left for variant $i ($v)"; break; }
       echo "== variant $i: ${GR_FLAGS:-} $v"
