@@ -123,7 +123,8 @@ def _cond_config(quick: bool) -> configs.RunConfig:
     ramp = float_tuple("cond_beta_ramp", FLAGS.cond_beta_ramp, "f0,length")
     lr_decay = float_tuple("cond_flow_lr_decay", FLAGS.cond_flow_lr_decay, "start,length,factor")
     return configs.main_job(target="gmm_rot", target_kwargs=dict(num_eval_contexts=FLAGS.contexts),
-                            beta=FLAGS.cond_beta, alpha_end=FLAGS.cond_alpha_end, flow_lr_decay=lr_decay, p_c=p_c, actions_per_context=FLAGS.cond_actions,
+                            beta=FLAGS.cond_beta, alpha_end=FLAGS.cond_alpha_end, flow_lr_decay=lr_decay,
+                            p_c=p_c, actions_per_context=FLAGS.cond_actions,
                             inner_iters=FLAGS.cond_inner_iters, flow_steps=FLAGS.cond_flow_steps,
                             m_projection_from_start=FLAGS.cond_m_from_start,
                             context_curriculum=curriculum, beta_ramp=ramp,

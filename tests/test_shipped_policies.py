@@ -144,6 +144,20 @@ def _pose_samples(built, state, c, n, key):
     return np.asarray(x), np.asarray(log_p), np.asarray(f)
 
 
+def _pose_attempts(built, state, to7=lambda x: x):
+    """At the held-out poses POSE_IDX, 256 policy samples each (key j at the j-th pose), all
+    simulated in one plain-MuJoCo batch with each brick at its pose: (contexts, success (P, 256),
+    the top-10 by surrogate's share of successes pooled over the poses). ``to7`` maps actions to grasp7."""
+    contexts = built.target.eval_contexts[list(POSE_IDX)]
+    draws = [_pose_samples(built, state, c, 256, jax.random.key(j)) for j, c in enumerate(contexts)]
+    assert all(np.all(np.isfinite(log_p)) for _, log_p, _ in draws)
+    x7 = np.asarray(to7(np.concatenate([x for x, _, _ in draws])))
+    _, success, _ = reference_rollout(x7, c=np.repeat(contexts, 256, axis=0))
+    success = success.reshape(len(POSE_IDX), 256)
+    top10 = np.mean([success[j][np.argsort(-f, kind="stable")[:10]] for j, (_, _, f) in enumerate(draws)])
+    return contexts, success, top10
+
+
 @pytest.fixture(scope="module")
 def pose_run():
     if not os.path.isdir(POSE_DIR):
@@ -154,22 +168,11 @@ def pose_run():
 def test_shipped_pose_policy_grasps_at_held_out_poses(pose_run):
     cfg, built, state = pose_run
     assert cfg.target == "grasp3_pose"
-    contexts = built.target.eval_contexts[list(POSE_IDX)]
-    xs, tops = [], []
-    for j, c in enumerate(contexts):
-        x, log_p, f = _pose_samples(built, state, c, 256, jax.random.key(j))
-        assert np.all(np.isfinite(log_p))
-        xs.append(x)
-        tops.append(np.argsort(-f, kind="stable")[:10])
-    # every pose's 256 attempts in one plain-MuJoCo batch, each with its own brick pose
-    x7 = np.asarray(expand_grasp3(np.concatenate(xs)))
-    _, success, _ = reference_rollout(x7, c=np.repeat(contexts, 256, axis=0))
-    success = success.reshape(len(POSE_IDX), 256)
+    contexts, success, top10 = _pose_attempts(built, state, expand_grasp3)
     for j in range(len(POSE_IDX)):
         c = np.round(contexts[j], 3)
         assert success[j].mean() >= POSE_MIN_POLICY, f"pose {c}: policy samples succeeded {success[j].mean():.2f}"
     # the top-10s pooled over the four poses (38 of 40 when recorded: 9 or 10 at each pose)
-    top10 = np.mean([success[j][top] for j, top in enumerate(tops)])
     assert top10 >= POSE_MIN_TOP10, f"top-10 by surrogate at the four poses succeeded {top10:.2f}"
 
 
@@ -187,13 +190,8 @@ POSE7_MIN_TOP10 = 0.7
 def test_shipped_grasp7_pose_policy_grasps_at_held_out_poses():
     cfg, built, state = load_run(POSE7_DIR, "mujoco")
     assert cfg.target == "grasp7_pose"
-    contexts = built.target.eval_contexts[list(POSE_IDX)]
-    draws = [_pose_samples(built, state, c, 256, jax.random.key(j)) for j, c in enumerate(contexts)]
-    assert all(np.all(np.isfinite(log_p)) for _, log_p, _ in draws)
-    _, success, _ = reference_rollout(np.concatenate([x for x, _, _ in draws]), c=np.repeat(contexts, 256, axis=0))
-    success = success.reshape(len(POSE_IDX), 256)
+    _, success, top10 = _pose_attempts(built, state)
     assert success.mean() >= POSE7_MIN_POLICY, f"policy samples succeeded {success.mean():.3f} at the four poses"
-    top10 = np.mean([success[j][np.argsort(-f, kind="stable")[:10]] for j, (_, _, f) in enumerate(draws)])
     assert top10 >= POSE7_MIN_TOP10, f"top-10 by surrogate at the four poses succeeded {top10:.2f}"
 
 
