@@ -34,7 +34,7 @@ from absl import app, flags
 
 import envs
 from envs.contextual import rotate
-from experiments.records import write_json
+from experiments.records import command_line, write_json
 from flowps_jax.flows import make_flow
 
 FLAGS = flags.FLAGS
@@ -131,7 +131,7 @@ def main(argv):
     entropy = gmm_entropy()
     log(f"device: {jax.devices()[0].device_kind}; the gmm's entropy (the best NLL): {entropy:.3f}")
     result = dict(device=jax.devices()[0].device_kind, host=platform.node(), date=time.strftime("%Y-%m-%d"),
-                  command=" ".join(sys.argv), gmm_entropy=entropy, fits=[])
+                  command=command_line(), gmm_entropy=entropy, fits=[])
     for k in encodings:
         result["fits"].append(fit(k, log))
         write_json(os.path.join(FLAGS.out, "conditional_mle.json"), result, indent=1, sort_keys=False)

@@ -50,7 +50,7 @@ from absl import app, flags
 import envs
 from benchmarks.curves import chunks, first_meeting, float_tuple
 from experiments import configs
-from experiments.records import write_json
+from experiments.records import command_line, write_json
 from flowps_jax.flows import make_flow
 from flowps_jax.train import default_hyper, make_trainer
 
@@ -256,7 +256,7 @@ def main(argv):
     log = lambda m: print(m, flush=True)  # noqa: E731
     log(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
     result = dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), host=platform.node(),
-                  date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), goal=dict(
+                  date=time.strftime("%Y-%m-%d"), command=command_line(), goal=dict(
                       coverage=GOAL_COVERAGE, precision=GOAL_PRECISION))
     runs = {"conditional": cfg} if FLAGS.conditional else {}
     if FLAGS.conditional and FLAGS.cond_without_curriculum:

@@ -46,7 +46,7 @@ from absl import app, flags
 import envs
 from benchmarks.curves import chunks, first_meeting, float_tuple
 from experiments import configs
-from experiments.records import write_json
+from experiments.records import command_line, write_json
 from experiments.sample import retry_outcomes, success_fn, surrogate_scores
 from flowps_jax.train import make_trainer
 
@@ -273,7 +273,7 @@ def main(argv):
         return recheck_policy(FLAGS.policy, log)
     log(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
     result = dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), host=platform.node(),
-                  date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), goal=FLAGS.goal,
+                  date=time.strftime("%Y-%m-%d"), command=command_line(), goal=FLAGS.goal,
                   per_poses=FLAGS.per_poses, top_k=FLAGS.top_k, retries=FLAGS.retries, retry_noise=FLAGS.retry_noise)
     for name, run in (("conditional", run_conditional(seeds, log)),
                       ("baseline", run_baseline(FLAGS.baseline_contexts, log) if FLAGS.baseline_contexts else ())):
@@ -307,7 +307,7 @@ def recheck_policy(workdir: str, log) -> int:
                         f"{workdir}: the top grasp by surrogate at {len(best)} held-out poses")
     policy, retry = np.asarray(re["policy_success"]), np.asarray(re["top_retry_success"])
     result = dict(policy=workdir, target=cfg.target, device=jax.devices()[0].device_kind, date=time.strftime("%Y-%m-%d"),
-                  command=" ".join(sys.argv), backend=FLAGS.backend, recheck_samples=FLAGS.recheck_samples,
+                  command=command_line(), backend=FLAGS.backend, recheck_samples=FLAGS.recheck_samples,
                   top_k=FLAGS.top_k, retries=FLAGS.retries, retry_noise=FLAGS.retry_noise,
                   policy_success_mean=float(policy.mean()), policy_success_min=float(policy.min()),
                   top_retry_median=float(np.median(retry)), top_retry_min=float(retry.min()),

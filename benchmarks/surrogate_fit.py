@@ -39,7 +39,7 @@ from absl import app, flags
 
 import envs
 from experiments import configs
-from experiments.records import write_json
+from experiments.records import command_line, write_json
 from flowps_jax.surrogate import batch_normalizer, make_surrogate, scale_rewards
 
 FLAGS = flags.FLAGS
@@ -190,7 +190,7 @@ def main(argv):
     if FLAGS.out:
         os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
         write_json(FLAGS.out, dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(),
-                                   host=platform.node(), date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv),
+                                   host=platform.node(), date=time.strftime("%Y-%m-%d"), command=command_line(),
                                    target=FLAGS.target, target_kwargs=FLAGS.target_kwargs, mean=mean.tolist(),
                                    mean_from=FLAGS.mean_from,
                                    epochs=FLAGS.epochs, steps=FLAGS.steps, batch=FLAGS.batch, seed=FLAGS.seed,
