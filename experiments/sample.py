@@ -142,12 +142,21 @@ def smoothed_scores(score: Callable, x: np.ndarray, low, high, *, noise: float, 
     maps (N, D) -> (N,) and is called K times on arrays of the same shape (one compile).
     """
     rng = np.random.default_rng([seed, 5])  # its own stream, apart from the re-tries' seeds
-    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
     total = np.zeros(x.shape[0], np.float64)
     for _ in range(copies):
-        eps = rng.normal(size=x.shape).astype(np.float32) * noise * (high - low)
-        total += np.asarray(score(jnp.asarray(np.clip(x + eps, low, high))), np.float64)
+        total += np.asarray(score(jnp.asarray(_pose_error(x, low, high, noise, rng))), np.float64)
     return (total / copies).astype(np.float32)
+
+
+def _pose_error(x: np.ndarray, low, high, noise: float, rng, mask=None) -> np.ndarray:
+    """clip(x + ε, low, high) with ε ~ N(0, diag((noise · (high − low))²)) of x's shape, one draw
+    of ``rng`` (float32): the pose error the re-tries model; ``mask`` (D,) keeps ε in some
+    dimensions only."""
+    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+    eps = rng.normal(size=x.shape).astype(np.float32) * noise * (high - low)
+    if mask is not None:
+        eps = eps * mask
+    return np.clip(x + eps, low, high)
 
 
 def parse_context(text, target) -> np.ndarray | None:
@@ -265,13 +274,10 @@ def retry_outcomes(success: Callable, x_top: np.ndarray, low, high, *, retries: 
     The noise is Gaussian with standard deviation ``noise`` x the box width per dimension
     (only in dimension ``dim`` when given), the trials clipped to the box.
     """
-    rng = np.random.default_rng(seed)
-    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
     k, d = x_top.shape
-    eps = rng.normal(size=(k, retries, d)).astype(np.float32) * noise * (high - low)
-    if dim is not None:
-        eps = eps * (np.arange(d) == dim).astype(np.float32)
-    trials = np.clip(x_top[:, None, :] + eps, low, high)
+    mask = None if dim is None else (np.arange(d) == dim).astype(np.float32)
+    trials = _pose_error(np.broadcast_to(x_top[:, None, :], (k, retries, d)), low, high, noise,
+                         np.random.default_rng(seed), mask)
     ok = _batched(success, trials.reshape(k * retries, d), batch).reshape(k, retries)
     return trials, ok
 
