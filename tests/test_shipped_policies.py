@@ -176,13 +176,14 @@ def test_shipped_pose_policy_grasps_at_held_out_poses(pose_run):
     assert top10 >= POSE_MIN_TOP10, f"top-10 by surrogate at the four poses succeeded {top10:.2f}"
 
 
-# The 7-DOF pose policy (models/grasp7_pose, trained 3,000 epochs x 2,000 attempts on MJX on an H200):
-# its own samples succeed about 0.3 of the time (0.314 over the 100 held-out poses in plain MuJoCo),
-# its top-10 by surrogate far more often (0.885 of 200 at 20 of the poses, one try each). At the
-# four poses below with these keys, on the 2-core CPU that shipped it: policy samples 0.297 /
-# 0.324 / 0.312 / 0.203 (0.284 pooled; the floor 0.2 is 6 standard errors below), top-10s 38 of 40.
+# The 7-DOF pose policy (models/grasp7_pose, trained 3,000 epochs x 2,000 attempts on MJX on an H200,
+# its conditioners reading the pose through a K = 4 Fourier encoding): its own samples succeed about
+# three times in four (0.736 over the 100 held-out poses in plain MuJoCo). At the four poses below
+# with these keys, on the 2-core CPU that shipped it: policy samples 0.695 / 0.863 / 0.715 / 0.773
+# (0.762 pooled over 1,024; the floor 0.6 is 12 standard errors below, above the 0.284 of the policy
+# without the encoding that shipped before), top-10s 36 of 40.
 POSE7_DIR = os.path.join(MODELS, "grasp7_pose")
-POSE7_MIN_POLICY = 0.2
+POSE7_MIN_POLICY = 0.6
 POSE7_MIN_TOP10 = 0.7
 
 
