@@ -67,6 +67,9 @@ flags.DEFINE_float("flow_lr", 1e-3, "the flow's learning rate (both runs)")
 flags.DEFINE_boolean("unscale", False, "the loss on the reward's own scale (both runs; models/grasp7 trains with it)")
 flags.DEFINE_string("target_kwargs", "", "GraspConfig fields for the reward, k=v,... (both runs; e.g. models/grasp7's "
                     "success_low=0.0001,reward_l=0.009,reward_v=0.000025)")
+flags.DEFINE_integer("context_encoding", 0, "conditional: Fourier frequencies K of the pose features the flow's "
+                     "conditioners read (0: the features themselves; RunConfig.context_encoding)")
+flags.DEFINE_integer("surrogate_context_encoding", 0, "conditional: the same for the surrogate's context input")
 flags.DEFINE_integer("pretrain_steps", 1000, "pre-training steps to the uniform (both runs)")
 flags.DEFINE_string("flow_lr_decay", "400,200,0.05", "start,length,factor: the flow's learning rate decay (both runs; "
                     "TrainConfig.flow_lr_decay, in epochs; empty: none)")
@@ -95,7 +98,9 @@ def run_config(contextual: bool, epochs: int) -> configs.RunConfig:
         decay_epochs=FLAGS.decay_epochs, alpha_start=1.0, alpha_end=0.5, pretrain_steps=FLAGS.pretrain_steps,
         hidden=FLAGS.hidden, surrogate_hidden=tuple(int(v) for v in FLAGS.surrogate.split(",")),
         buffer_size=FLAGS.buffer,
-        flow_lr_decay=float_tuple("flow_lr_decay", FLAGS.flow_lr_decay, "start,length,factor")))
+        flow_lr_decay=float_tuple("flow_lr_decay", FLAGS.flow_lr_decay, "start,length,factor"),
+        context_encoding=FLAGS.context_encoding if contextual else 0,
+        surrogate_context_encoding=FLAGS.surrogate_context_encoding if contextual else 0))
 
 
 def recheck(built, state, contexts, key) -> tuple[dict, list, list]:

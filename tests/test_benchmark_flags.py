@@ -48,6 +48,8 @@ CASES = [
      "start,length,factor, got '1,x'"),
     ("benchmarks.grasp_pose", ["--target_kwargs=reward_l"], "grasp_pose.py: error: --target_kwargs must be key=value "
      "pairs, got 'reward_l'"),
+    ("benchmarks.grasp_pose", ["--context_encoding=-1"], "grasp_pose.py: error: --context_encoding must be an "
+     "integer >= 0, got -1"),
     ("benchmarks.grasp_pose", ["--batch=7", "--buffer=0"], "grasp_pose.py: error: --buffer_size must be a positive "
      "integer, got 0"),
     ("benchmarks.grasp_rankings", ["--top_k=0"], "grasp_rankings.py: error: --top_k must be a positive integer, got 0"),
