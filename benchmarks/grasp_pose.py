@@ -12,7 +12,11 @@ any yaw (``grasp3_pose`` / ``grasp7_pose``, envs/grasp.py; METHOD.md §9). In on
   held-out poses (``eval_contexts``): the success of ``--eval_samples`` policy samples at each.
   At the end, at each held-out pose, the ``--top_k`` of ``--recheck_samples`` samples by
   surrogate are re-tried ``--retries`` times under pose noise (``experiments.sample``'s
-  re-check: Gaussian, ``--retry_noise`` x the box width per dimension).
+  re-check: Gaussian, ``--retry_noise`` x the box width per dimension); with
+  ``--smoothed_ranking`` K also the top-k by the surrogate averaged over K noisy copies of
+  each sample (``experiments.sample.smoothed_scores``), re-tried with the same noise seeds, and
+  with ``--oracle_poses`` N, at the first N poses, an oracle's top-k (every successful sample
+  re-tried first, the k surest re-tried afresh): the most any ranking of those samples gives.
 * baseline: the unconditional method with the same settings, trained at each of the first
   ``--baseline_contexts`` held-out poses (``ContextualTarget.at(c)``, one program vmapped
   over the poses), evaluated at its own pose every ``--every`` epochs.
@@ -47,11 +51,12 @@ import envs
 from benchmarks.curves import chunks, first_meeting, float_tuple
 from experiments import configs
 from experiments.records import command_line, write_json
-from experiments.sample import retry_outcomes, success_fn, surrogate_scores
+from experiments.sample import oracle_choice, retry_outcomes, smoothed_scores, success_fn, surrogate_scores
 from flowps_jax.train import make_trainer
 
 FLAGS = flags.FLAGS
 FIGURE_POSES = 6  # held-out poses drawn in poses*.png
+ORACLE_SEED = 1000  # the oracle's choosing re-tries at pose j use seed ORACLE_SEED + j
 flags.DEFINE_string("out", "/tmp/grasp_pose", "output directory")
 flags.DEFINE_enum("action", "3", ["3", "7"], "grasp3_pose (px, py, yaw) or grasp7_pose (the 7-DOF grasp)")
 flags.DEFINE_enum("backend", "mujoco", ["mujoco", "mjx"], "simulator: plain MuJoCo on the host threads or MJX")
@@ -83,6 +88,12 @@ flags.DEFINE_integer("recheck_samples", 500, "re-check: policy samples per pose 
 flags.DEFINE_integer("top_k", 10, "re-check: top samples by surrogate per pose")
 flags.DEFINE_integer("retries", 10, "re-check: noisy re-tries of each")
 flags.DEFINE_float("retry_noise", 0.01, "re-check: noise, times the box width per dimension")
+flags.DEFINE_integer("smoothed_ranking", 0, "re-check: also re-try the top-k by the surrogate averaged over this "
+                     "many noisy copies of each sample under the re-try noise (experiments.sample "
+                     "--smoothed_ranking; 0: off)")
+flags.DEFINE_integer("oracle_poses", 0, "re-check: at the first N held-out poses also an oracle's top-k, the "
+                     "chosen by --retries re-tries of every successful sample (own seeds), re-tried afresh: the "
+                     "ceiling of any ranking of these samples (benchmarks/grasp_rankings.py's oracle; 0: off)")
 flags.DEFINE_boolean("render", False, "also render the top grasp by surrogate at the first held-out poses "
                      "(poses_rendered*.png: placed, closed, lifted, the brick where it lies)")
 flags.DEFINE_string("policy", "", "re-check a trained pose policy instead (a run directory or models/NAME): "
@@ -117,7 +128,8 @@ def recheck(built, state, contexts, key) -> tuple[dict, list, list]:
         f = surrogate_scores(sur, sur_params, scale, x, e)
         return x, f
 
-    policy, retry, panels, best = [], [], [], []
+    score = jax.jit(lambda xs, e: surrogate_scores(sur, state.sur_params, state.reward_scale, xs, e))
+    policy, retry, smoothed, oracle, panels, best = [], [], [], [], [], []
     for j, c in enumerate(np.asarray(contexts)):
         e = target.features(jnp.asarray(c)[None])[0]
         x, f = jax.device_get(draw(state.flow_params, state.sur_params, state.reward_scale, e,
@@ -135,7 +147,34 @@ def recheck(built, state, contexts, key) -> tuple[dict, list, list]:
                                      retries=FLAGS.retries, noise=FLAGS.retry_noise, seed=j,
                                      batch=FLAGS.top_k * FLAGS.retries)
         retry.append(float(retry_ok.mean()))
-    return dict(policy_success=policy, top_retry_success=retry), panels, best
+        if FLAGS.smoothed_ranking:  # the same re-try seed: only the choice of the k grasps differs
+            s_bar = smoothed_scores(lambda xs: score(xs, e), np.asarray(x), target.low, target.high,
+                                    noise=FLAGS.retry_noise, copies=FLAGS.smoothed_ranking, seed=j)
+            top = np.argsort(-s_bar, kind="stable")[:FLAGS.top_k]
+            _, smooth_ok = retry_outcomes(succ, np.asarray(x)[top], target.low, target.high, retries=FLAGS.retries,
+                                          noise=FLAGS.retry_noise, seed=j, batch=FLAGS.top_k * FLAGS.retries)
+            smoothed.append(float(smooth_ok.mean()))
+        if j < FLAGS.oracle_poses:
+            oracle.append(oracle_retry_success(succ, np.asarray(x), ok, target, j))
+    out = dict(policy_success=policy, top_retry_success=retry)
+    if FLAGS.smoothed_ranking:
+        out["top_smoothed_retry_success"] = smoothed
+    if FLAGS.oracle_poses:
+        out["top_oracle_retry_success"] = oracle
+    return out, panels, best
+
+
+def oracle_retry_success(succ, x, ok, target, j) -> float:
+    """The oracle's top-k at pose j (``experiments.sample.oracle_choice``: every successful sample
+    re-tried ``--retries`` times with seed ORACLE_SEED + j, the k surest chosen), re-tried afresh
+    with the rankings' seed j: its share of successes (nan without a success)."""
+    top, _ = oracle_choice(succ, x, ok, target.low, target.high, top_k=FLAGS.top_k, retries=FLAGS.retries,
+                           noise=FLAGS.retry_noise, seed=ORACLE_SEED + j, batch=FLAGS.top_k * FLAGS.retries)
+    if not len(top):
+        return float("nan")
+    _, fresh = retry_outcomes(succ, x[top], target.low, target.high, retries=FLAGS.retries,
+                              noise=FLAGS.retry_noise, seed=j, batch=FLAGS.top_k * FLAGS.retries)
+    return float(np.mean(fresh))
 
 
 def figure(panels, path, title) -> str:
@@ -203,10 +242,12 @@ def run_conditional(seeds, log):
                          recheck_policy_success_mean=float(np.mean(re["policy_success"])),
                          recheck_top_retry_median=float(np.median(re["top_retry_success"])),
                          recheck_top_retry_min=float(np.min(re["top_retry_success"])),
+                         **{f"recheck_{k}": v for k, v in ranking_summary(re).items()},
                          recheck_s=round(time.time() - t1, 1), **re))
         log(f"conditional seed {seed}: re-check at {len(contexts)} poses: policy success "
             f"{rows[-1]['recheck_policy_success_mean']:.3f}, top-{FLAGS.top_k} x {FLAGS.retries} re-tries median "
-            f"{rows[-1]['recheck_top_retry_median']:.3f} (worst pose {rows[-1]['recheck_top_retry_min']:.3f})")
+            f"{rows[-1]['recheck_top_retry_median']:.3f} (worst pose {rows[-1]['recheck_top_retry_min']:.3f})"
+            f"{ranking_text(ranking_summary(re))}")
     yield dict(config=cfg.to_dict(), curve=curve, rows=rows, train_s=round(train_s, 1))
 
 
@@ -258,6 +299,10 @@ def main(argv):
     errors = [f"--{name} must be >= 1, got {FLAGS[name].value}"
               for name in ("epochs", "batch", "every", "eval_samples", "baseline_epochs", "per_poses",
                            "recheck_samples", "top_k", "retries") if FLAGS[name].value < 1]
+    if FLAGS.smoothed_ranking < 0:
+        errors.append(f"--smoothed_ranking must be >= 0 (0: off), got {FLAGS.smoothed_ranking}")
+    if not 0 <= FLAGS.oracle_poses <= 100:
+        errors.append(f"--oracle_poses must be in 0..100 (the held-out poses), got {FLAGS.oracle_poses}")
     if not seeds:
         errors.append("--seeds needs at least one seed")
     if not 0 <= FLAGS.baseline_contexts <= 100:
@@ -316,12 +361,36 @@ def recheck_policy(workdir: str, log) -> int:
                   top_k=FLAGS.top_k, retries=FLAGS.retries, retry_noise=FLAGS.retry_noise,
                   policy_success_mean=float(policy.mean()), policy_success_min=float(policy.min()),
                   top_retry_median=float(np.median(retry)), top_retry_min=float(retry.min()),
+                  smoothed_ranking=FLAGS.smoothed_ranking, oracle_poses=FLAGS.oracle_poses, **ranking_summary(re),
                   wall_s=round(time.time() - t0, 1), **re)
     write_json(os.path.join(FLAGS.out, "recheck.json"), result, indent=1, sort_keys=False, default=float)
     log(f"{workdir} at {len(policy)} held-out poses: success of {FLAGS.recheck_samples} policy samples mean "
         f"{policy.mean():.3f} (worst pose {policy.min():.3f}); top-{FLAGS.top_k} by surrogate x {FLAGS.retries} "
-        f"re-tries median {np.median(retry):.3f} (worst pose {retry.min():.3f}); {result['wall_s']} s")
+        f"re-tries median {np.median(retry):.3f} (worst pose {retry.min():.3f}){ranking_text(result)}; "
+        f"{result['wall_s']} s")
     return 0
+
+
+EXTRA_RANKINGS = (("smoothed", "by the smoothed surrogate"), ("oracle", "by the oracle"))
+
+
+def ranking_summary(re) -> dict:
+    """Median and worst pose of the re-tries of the smoothed and oracle rankings that ran
+    (``top_<name>_retry_median`` / ``_min``; the oracle's over its --oracle_poses poses)."""
+    out = {}
+    for name, _ in EXTRA_RANKINGS:
+        if f"top_{name}_retry_success" in re:
+            v = np.asarray(re[f"top_{name}_retry_success"], np.float64)
+            out[f"top_{name}_retry_median"] = float(np.nanmedian(v))
+            out[f"top_{name}_retry_min"] = float(np.nanmin(v))
+    return out
+
+
+def ranking_text(summary) -> str:
+    """The log line's part for the smoothed and oracle rankings ('' without them)."""
+    return "".join(f"; {text} median {summary[f'top_{name}_retry_median']:.3f} (worst pose "
+                   f"{summary[f'top_{name}_retry_min']:.3f})"
+                   for name, text in EXTRA_RANKINGS if f"top_{name}_retry_median" in summary)
 
 
 def _write(result) -> None:

@@ -115,11 +115,10 @@ def compare(policy: str, run, retry_seeds, smooth_seeds, log=print) -> dict:
     rows["smoothed"] = [dict(smooth_seed=s, idx=np.argsort(-sample_mod.smoothed_scores(
         score, x, target.low, target.high, noise=FLAGS.retry_noise, copies=FLAGS.copies, seed=s), kind="stable")[:k])
         for s in smooth_seeds]
-    ok_idx = np.flatnonzero(success)
-    _, ok = sample_mod.retry_outcomes(succ, x[ok_idx], target.low, target.high, retries=FLAGS.oracle_retries,
-                                      noise=FLAGS.retry_noise, seed=FLAGS.oracle_seed, batch=FLAGS.num_samples)
-    rate = ok.mean(axis=1)
-    rows["oracle"] = [dict(idx=ok_idx[np.argsort(-rate, kind="stable")[:k]])]
+    oracle_idx, rate = sample_mod.oracle_choice(succ, x, success, target.low, target.high, top_k=k,
+                                                retries=FLAGS.oracle_retries, noise=FLAGS.retry_noise,
+                                                seed=FLAGS.oracle_seed, batch=FLAGS.num_samples)
+    rows["oracle"] = [dict(idx=oracle_idx)]
     for entries in rows.values():
         for row in entries:
             row["retry_success"] = _retry_rates(succ, x, target, row["idx"], retry_seeds)

@@ -77,7 +77,8 @@ import envs
 from experiments import configs
 from flowps_jax import checkpoint as ckpt
 
-__all__ = ["load_run", "surrogate_scores", "smoothed_scores", "success_fn", "parse_context", "importance_ranking", "retry_success", "sample", "main"]
+__all__ = ["load_run", "surrogate_scores", "smoothed_scores", "success_fn", "parse_context", "importance_ranking",
+           "retry_success", "oracle_choice", "sample", "main"]
 
 
 def load_run(workdir: str, simulator: str | None = None):
@@ -287,6 +288,23 @@ def retry_success(success: Callable, x_top: np.ndarray, low, high, *, retries: i
     """Share of ``retries`` noisy re-tries of each row of x_top (K, D) that succeed: (K,)."""
     _, ok = retry_outcomes(success, x_top, low, high, retries=retries, noise=noise, seed=seed, batch=batch)
     return ok.mean(axis=1)
+
+
+def oracle_choice(success: Callable, x: np.ndarray, ok: np.ndarray, low, high, *, top_k: int, retries: int,
+                  noise: float, seed: int, batch: int) -> tuple[np.ndarray, np.ndarray]:
+    """An oracle's top-k of samples x (N, D) whose own verdicts are ``ok`` (N,): (indices (≤ k,),
+    re-try share of every successful sample (S,)).
+
+    Every successful sample is re-tried ``retries`` times (``retry_outcomes`` with ``seed``), and
+    the k with the highest share of successes are chosen (ties by index). Re-tried afresh (other
+    seeds), they give the most any ranking of these samples can reach under that noise.
+    """
+    ok_idx = np.flatnonzero(np.asarray(ok))
+    if not len(ok_idx):
+        return ok_idx, np.zeros(0)
+    _, choose = retry_outcomes(success, x[ok_idx], low, high, retries=retries, noise=noise, seed=seed, batch=batch)
+    rate = choose.mean(axis=1)
+    return ok_idx[np.argsort(-rate, kind="stable")[:top_k]], rate
 
 
 def _retry_by_dim(target, succ, x_top, trials, ok, *, retries, noise, seed, batch, log) -> dict:

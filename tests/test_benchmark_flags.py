@@ -50,6 +50,10 @@ CASES = [
      "pairs, got 'reward_l'"),
     ("benchmarks.grasp_pose", ["--context_encoding=-1"], "grasp_pose.py: error: --context_encoding must be an "
      "integer >= 0, got -1"),
+    ("benchmarks.grasp_pose", ["--smoothed_ranking=-1"], "grasp_pose.py: error: --smoothed_ranking must be >= 0 "
+     "(0: off), got -1"),
+    ("benchmarks.grasp_pose", ["--oracle_poses=101"], "grasp_pose.py: error: --oracle_poses must be in 0..100 "
+     "(the held-out poses), got 101"),
     ("benchmarks.grasp_pose", ["--batch=7", "--buffer=0"], "grasp_pose.py: error: --buffer_size must be a positive "
      "integer, got 0"),
     ("benchmarks.grasp_rankings", ["--top_k=0"], "grasp_rankings.py: error: --top_k must be a positive integer, got 0"),

@@ -394,6 +394,27 @@ def test_smoothed_scores_against_closed_forms():
     assert not np.array_equal(a, sample_mod.smoothed_scores(quad, x, low, high, noise=0.01, copies=5, seed=2))
 
 
+def test_oracle_choice_picks_the_samples_surest_under_the_retry_noise():
+    """The oracle re-tries each successful sample and keeps the k with the most successes: with
+    success = x0 > 0 and noise sd 0.1 (0.05 x the box width 2), a sample at x0 = 0.9 always
+    survives its re-tries, one at 0.05 about Φ(0.5) = 69% of them, one at -0.5 is never chosen."""
+    low, high = np.array([-1.0, -1.0], np.float32), np.array([1.0, 1.0], np.float32)
+    success = lambda y: np.asarray(y)[:, 0] > 0  # noqa: E731
+    x = np.array([[0.05, 0.0], [-0.5, 0.0], [0.9, 0.3], [0.06, -0.2], [0.8, 0.0]], np.float32)
+    ok = success(x)
+    top, rate = sample_mod.oracle_choice(success, x, ok, low, high, top_k=2, retries=400, noise=0.05, seed=0,
+                                         batch=64)
+    assert sorted(top.tolist()) == [2, 4]  # the two far from the edge
+    assert rate.shape == (4,)  # the four successes, in index order 0, 2, 3, 4
+    np.testing.assert_allclose(rate[[1, 3]], 1.0)
+    np.testing.assert_allclose(rate[[0, 2]], [0.691, 0.726], atol=0.06)  # Φ(0.5), Φ(0.6)
+    top3, _ = sample_mod.oracle_choice(success, x, ok, low, high, top_k=3, retries=400, noise=0.05, seed=0, batch=64)
+    assert top3[:2].tolist() == top.tolist() and top3[2] in (0, 3)
+    none, rate0 = sample_mod.oracle_choice(success, x, np.zeros(5, bool), low, high, top_k=2, retries=4,
+                                           noise=0.05, seed=0, batch=64)
+    assert none.shape == (0,) and rate0.shape == (0,)
+
+
 def test_importance_ranking():
     reward = np.array([0.0, 5.0, 1.0, 1.0])
     log_prob = np.array([0.0, 0.0, 0.0, -50.0])  # sample 3: rare under p, so heavily weighted
