@@ -211,6 +211,11 @@ _VIPS = Experiment(
               # posterior itself, so its MMD² to the reference is measured
               Variant("alpha01_post", config=dict(anneal_to_posterior=(2500.0, 1250.0)),
                       hyper=dict(alpha_start=0.1, alpha_end=0.1)),
+              # α = 0.1 with the flow's rate decayed to 1/10 over the last 40 % of the run: late in
+              # the alpha01 runs the share within 0.05 swings by up to 30 points between
+              # evaluations (planar_vips.md); the decay settled the same swings on gmm_rot
+              Variant("alpha01_lrd", config=dict(flow_lr_decay=(3000.0, 2000.0, 0.1)),
+                      hyper=dict(alpha_start=0.1, alpha_end=0.1)),
               # the surrogate's inputs normalised by the epoch's batch (mean ± 2 std onto ±1) instead
               # of the box: late in a run the policy spans ~1 % of the box, where a box-normalised
               # MLP fits none of the reward (planar_vips.md)
