@@ -91,8 +91,8 @@ flags.DEFINE_float("retry_noise", 0.01, "re-check: noise, times the box width pe
 flags.DEFINE_integer("smoothed_ranking", 0, "re-check: also re-try the top-k by the surrogate averaged over this "
                      "many noisy copies of each sample under the re-try noise (experiments.sample "
                      "--smoothed_ranking; 0: off)")
-flags.DEFINE_integer("oracle_poses", 0, "re-check: at the first N held-out poses also an oracle's top-k, the "
-                     "chosen by --retries re-tries of every successful sample (own seeds), re-tried afresh: the "
+flags.DEFINE_integer("oracle_poses", 0, "re-check: at the first N held-out poses also an oracle's top-k: the k "
+                     "surest by --retries re-tries of every successful sample (own seeds), re-tried afresh; the "
                      "ceiling of any ranking of these samples (benchmarks/grasp_rankings.py's oracle; 0: off)")
 flags.DEFINE_boolean("render", False, "also render the top grasp by surrogate at the first held-out poses "
                      "(poses_rendered*.png: placed, closed, lifted, the brick where it lies)")
