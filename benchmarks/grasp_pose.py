@@ -129,11 +129,13 @@ def recheck(built, state, contexts, key) -> tuple[dict, list, list]:
         return x, f
 
     score = jax.jit(lambda xs, e: surrogate_scores(sur, state.sur_params, state.reward_scale, xs, e))
+    top_k, batch = FLAGS.top_k, FLAGS.top_k * FLAGS.retries
     policy, retry, smoothed, oracle, panels, best = [], [], [], [], [], []
     for j, c in enumerate(np.asarray(contexts)):
         e = target.features(jnp.asarray(c)[None])[0]
         x, f = jax.device_get(draw(state.flow_params, state.sur_params, state.reward_scale, e,
                                    jax.random.fold_in(key, j)))
+        x = np.asarray(x)
         at = target.at(c)
         succ = success_fn(at)
         ok = np.asarray(succ(x))
@@ -143,38 +145,27 @@ def recheck(built, state, contexts, key) -> tuple[dict, list, list]:
             x7 = np.asarray(at.info["to_grasp7"](x))
             panels.append((c, x7, ok, f"c = ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.2f}): {ok.mean():.2f}"))
             best.append((c, x7[order[0]], bool(ok[order[0]])))
-        _, retry_ok = retry_outcomes(succ, np.asarray(x)[order[:FLAGS.top_k]], target.low, target.high,
-                                     retries=FLAGS.retries, noise=FLAGS.retry_noise, seed=j,
-                                     batch=FLAGS.top_k * FLAGS.retries)
-        retry.append(float(retry_ok.mean()))
-        if FLAGS.smoothed_ranking:  # the same re-try seed: only the choice of the k grasps differs
-            s_bar = smoothed_scores(lambda xs: score(xs, e), np.asarray(x), target.low, target.high,
+
+        def retried(idx):  # every ranking's k grasps re-tried with the same seed j: only the choice differs
+            _, retry_ok = retry_outcomes(succ, x[idx], target.low, target.high, retries=FLAGS.retries,
+                                         noise=FLAGS.retry_noise, seed=j, batch=batch)
+            return float(retry_ok.mean())
+
+        retry.append(retried(order[:top_k]))
+        if FLAGS.smoothed_ranking:
+            s_bar = smoothed_scores(lambda xs: score(xs, e), x, target.low, target.high,
                                     noise=FLAGS.retry_noise, copies=FLAGS.smoothed_ranking, seed=j)
-            top = np.argsort(-s_bar, kind="stable")[:FLAGS.top_k]
-            _, smooth_ok = retry_outcomes(succ, np.asarray(x)[top], target.low, target.high, retries=FLAGS.retries,
-                                          noise=FLAGS.retry_noise, seed=j, batch=FLAGS.top_k * FLAGS.retries)
-            smoothed.append(float(smooth_ok.mean()))
-        if j < FLAGS.oracle_poses:
-            oracle.append(oracle_retry_success(succ, np.asarray(x), ok, target, j))
+            smoothed.append(retried(np.argsort(-s_bar, kind="stable")[:top_k]))
+        if j < FLAGS.oracle_poses:  # the oracle chooses by its own re-tries (seed ORACLE_SEED + j), then afresh
+            top, _ = oracle_choice(succ, x, ok, target.low, target.high, top_k=top_k, retries=FLAGS.retries,
+                                   noise=FLAGS.retry_noise, seed=ORACLE_SEED + j, batch=batch)
+            oracle.append(retried(top) if len(top) else float("nan"))
     out = dict(policy_success=policy, top_retry_success=retry)
     if FLAGS.smoothed_ranking:
         out["top_smoothed_retry_success"] = smoothed
     if FLAGS.oracle_poses:
         out["top_oracle_retry_success"] = oracle
     return out, panels, best
-
-
-def oracle_retry_success(succ, x, ok, target, j) -> float:
-    """The oracle's top-k at pose j (``experiments.sample.oracle_choice``: every successful sample
-    re-tried ``--retries`` times with seed ORACLE_SEED + j, the k surest chosen), re-tried afresh
-    with the rankings' seed j: its share of successes (nan without a success)."""
-    top, _ = oracle_choice(succ, x, ok, target.low, target.high, top_k=FLAGS.top_k, retries=FLAGS.retries,
-                           noise=FLAGS.retry_noise, seed=ORACLE_SEED + j, batch=FLAGS.top_k * FLAGS.retries)
-    if not len(top):
-        return float("nan")
-    _, fresh = retry_outcomes(succ, x[top], target.low, target.high, retries=FLAGS.retries,
-                              noise=FLAGS.retry_noise, seed=j, batch=FLAGS.top_k * FLAGS.retries)
-    return float(np.mean(fresh))
 
 
 def figure(panels, path, title) -> str:
