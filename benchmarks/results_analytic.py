@@ -280,6 +280,13 @@ EXPERIMENTS: dict[str, Experiment] = {
     "planar_vips_one": dataclasses.replace(
         _VIPS, description=_VIPS.description.replace("four goals", "one goal (7, 0)"),
         target_kwargs=dict(n_links=10, goals="one")),
+    # the stretch: 20 unit links, the same goals and settings (no stored reference: MMD² is NaN)
+    "planar_vips20": dataclasses.replace(
+        _VIPS, description=_VIPS.description.replace("10 unit links", "20 unit links"),
+        target_kwargs=dict(n_links=20, goals="four")),
+    "planar_vips20_one": dataclasses.replace(
+        _VIPS, description=_VIPS.description.replace("10 unit links, four goals", "20 unit links, one goal (7, 0)"),
+        target_kwargs=dict(n_links=20, goals="one")),
     "planar7_noprior": dataclasses.replace(
         _PLANAR7,
         description="planar, 7 links without the prior (the informative 7-D case: the exact target's rate "
