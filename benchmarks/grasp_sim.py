@@ -13,6 +13,10 @@ For each physics preset and batch size it reports, on the machine it runs on:
     ``--poses=default,random`` also with the brick at a random pose per attempt (grasp7_pose:
     the same near-brick draws moved with poses uniform over the context range, MJX's
     ``make_pose_rollout`` against the reference with the same poses);
+  * with ``--policies=DIR,...`` the same agreement on each policy's own samples (the
+    distribution a training run feeds the simulator): ``--policy_samples`` draws of the
+    policy in DIR (a run or shipped work directory), all of them and those that start free,
+    with the successes only one simulator grants;
   * optionally PyBullet on one core, the thesis's engine (``--pybullet``; needs the ``bench``
     extra), the same scene from primitives (benchmarks/grasp_pybullet.py).
 
@@ -20,6 +24,7 @@ Usage:
   python benchmarks/grasp_sim.py --presets=default --batches=2000,8192 --agreement=2000
   python benchmarks/grasp_sim.py --presets=default,it4 --batches=256 --agreement=0   # CPU
   python benchmarks/grasp_sim.py --batches=200 --agreement=200 --skip_timing --poses=default,random
+  python benchmarks/grasp_sim.py --batches=500 --agreement=0 --skip_timing --policies=models/grasp7
 A markdown table is printed last; ``--json`` appends one JSON line per measurement.
 """
 
@@ -222,6 +227,35 @@ def agreement(rollout, runner, x, chunk: int, c=None):
             "start_penetration": float(ref_info["start_penetration"].mean())}
 
 
+def policy_samples(workdir: str, n: int, seed: int = 5) -> np.ndarray:
+    """n samples (n, 7) of the grasp7 policy in ``workdir`` (``experiments.sample.load_run``)."""
+    import jax
+
+    from experiments import sample
+
+    cfg, built, state = sample.load_run(workdir, "mujoco")
+    if cfg.target != "grasp7":
+        raise SystemExit(f"grasp_sim: error: --policies takes grasp7 runs; {workdir} trained {cfg.target!r}")
+    x, _ = jax.jit(built.flow.sample_and_log_prob, static_argnums=2)(state.flow_params, jax.random.key(seed), n)
+    return np.asarray(x, np.float32)
+
+
+def policy_agreement(rollout, runner, x, chunk: int) -> dict:
+    """MJX against plain MuJoCo on a policy's samples x (N, 7): for all of them and for those
+    that start free (by the reference's start test), the agreement of the success flags, each simulator's success
+    share and the shares of successes only MJX / only MuJoCo grants."""
+    success = mjx_success(rollout, x, chunk)
+    _, ref_success, ref_info = runner(x)
+    pen = ref_info["start_penetration"]
+    out = {"start_penetration": float(pen.mean()), "free_count": int((~pen).sum())}
+    for name, m in (("all", np.ones(len(x), bool)), ("free", ~pen)):
+        a, b = success[m], ref_success[m]
+        out.update({f"{name}_agree": float(np.mean(a == b)), f"{name}_success_mjx": float(a.mean()),
+                    f"{name}_success_mujoco": float(b.mean()), f"{name}_mjx_only": float(np.mean(a & ~b)),
+                    f"{name}_mujoco_only": float(np.mean(b & ~a))})
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presets", default="default")
@@ -241,8 +275,17 @@ def main(argv=None) -> int:
     parser.add_argument("--poses", default="default",
                         help="brick poses of the agreement sets: default, random (one per "
                              "attempt, uniform over grasp7_pose's range) or both")
+    parser.add_argument("--policies", default="",
+                        help="comma-separated grasp7 work directories: agreement on their own samples")
+    parser.add_argument("--policy_samples", type=int, default=2000, help="samples per policy")
     parser.add_argument("--json", default="")
     args = parser.parse_args(argv)
+    policies = [p for p in args.policies.split(",") if p]
+    missing = [p for p in policies if not os.path.isdir(p)]
+    if missing:
+        parser.error(f"--policies: no such work directory {missing[0]!r}")
+    if args.policy_samples < 1:
+        parser.error(f"--policy_samples must be >= 1, got {args.policy_samples}")
     pose_modes = [p for p in args.poses.split(",") if p]
     if not pose_modes or set(pose_modes) - {"default", "random"}:
         parser.error(f"--poses takes default, random or both, got {args.poses!r}")
@@ -301,7 +344,7 @@ def main(argv=None) -> int:
                     for name, xs in (("all", agree_set), ("free", free_set)):
                         for key, value in agreement(rollout, runner, xs, batch).items():
                             record[f"{name}_{key}"] = value
-                if args.skip_timing and "default" not in pose_modes:
+                if args.skip_timing and (not args.agreement or "default" not in pose_modes):
                     continue
                 emit(record)
             if args.agreement and "random" in pose_modes:
@@ -311,6 +354,11 @@ def main(argv=None) -> int:
                 for name, xs, cs in (("all", x_all, c_all), ("free", x_free, c_free)):
                     for key, value in agreement(pose_rollout, runner, xs, batches[0], cs).items():
                         record[f"{name}_{key}"] = value
+                emit(record)
+            for workdir in policies:
+                x = policy_samples(workdir, args.policy_samples)
+                record = dict(preset=preset, batch=batches[0], steps=steps, policy=workdir,
+                              samples=len(x), **policy_agreement(rollout, runner, x, batches[0]))
                 emit(record)
     if args.pybullet:
         from benchmarks import grasp_pybullet
@@ -334,7 +382,7 @@ def main(argv=None) -> int:
           "success free (MJX/MuJoCo) |")
     print("|---" * 12 + "|")
     for r in rows:
-        if "pybullet_attempts_s" in r:
+        if "pybullet_attempts_s" in r or "policy" in r:
             continue
         if "mjx_attempts_s" not in r:
             r = dict(r, compile_s=float("nan"), mjx_attempts_s=float("nan"),
@@ -349,6 +397,15 @@ def main(argv=None) -> int:
               f"{r['mjx_attempts_s']:,.0f} | {r['mjx_steps_s']:,.0f} | "
               f"{r['mujoco_attempts_s']:,.0f} | {r['mujoco_total_attempts_s']:,.0f} | "
               f"{r['ratio']:.2f} | {agree_i} | {agree_f} | {succ} |")
+    if policies:
+        print("\n| preset | policy | samples | start in penetration | agree all | agree free | "
+              "success free (MJX / MuJoCo) | only MJX / only MuJoCo (free) |")
+        print("|---" * 8 + "|")
+        for r in rows:
+            if "policy" in r:
+                print(f"| {r['preset']} | {r['policy']} | {r['samples']} | {r['start_penetration']:.3f} | "
+                      f"{r['all_agree']:.4f} | {r['free_agree']:.4f} | {r['free_success_mjx']:.3f} / "
+                      f"{r['free_success_mujoco']:.3f} | {r['free_mjx_only']:.3f} / {r['free_mujoco_only']:.3f} |")
     for r in rows:
         if "pybullet_attempts_s" in r:
             print(f"\nPyBullet, one core: {r['pybullet_attempts_s']:.1f} attempts/s "
