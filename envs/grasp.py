@@ -190,6 +190,7 @@ def _simulator(config: GraspConfig):
         qpos0 = gm.start_qpos(pose, brick0, xp=jnp)
         dist0 = gg.check_distances(qpos0, geo, xp=jnp)  # (N, hand 3, obstacle 3)
         pen = jnp.any(dist0 < -config.penetration_tol, axis=(1, 2))
+        depth = jnp.maximum(-jnp.min(dist0, axis=(1, 2)), 0.0)  # the deepest hand geom at the start
         pose = jnp.where(pen[:, None], parked[None], pose)
         qpos0 = gm.start_qpos(pose, brick0, xp=jnp)
         qpos, qvel = attempts(pose, gap, qpos0)
@@ -205,7 +206,7 @@ def _simulator(config: GraspConfig):
         success = (lift >= config.success_lift) & left & right & ~pen & ~nonfinite
         reward = gm.grasp_reward(x_safe, success, config, xp=jnp, centre=centre,
                                  start_penetration=pen, contact_left=left, contact_right=right,
-                                 lift=lift)
+                                 lift=lift, start_depth=depth)
         info = {"lift": lift, "contact_left": left, "contact_right": right,
                 "start_penetration": pen, "nonfinite": nonfinite,
                 "brick_pos": jnp.where(finite_state[:, None], qpos[:, 8:11], 0.0)}

@@ -158,6 +158,8 @@ class GraspConfig:
       reward_tilt: kappa of the hand-orientation term kappa (cos(roll) cos(pitch) - 1), the
         cosine of the angle between the fingers' axis and the brick's down axis (world -z).
       reward_penetration: subtracted from an attempt whose start pose penetrates.
+      reward_depth: subtracted per cm of the start pose's penetration depth (the deepest hand
+        geom in the brick or the floor; 0 for a free start), a slope out of the obstacles.
       reward_contact: added per finger touching the brick at the end.
       reward_lift: added at full rise, reward_lift * clip(lift / success_lift, 0, 1).
     grasp3 (METHOD §5): the fixed pz, roll, pitch and gap.
@@ -201,6 +203,7 @@ class GraspConfig:
     reward_v: float = 0.0025
     reward_tilt: float = 0.0
     reward_penetration: float = 0.0
+    reward_depth: float = 0.0
     reward_contact: float = 0.0
     reward_lift: float = 0.0
     grasp3_pz: float = 0.009
@@ -222,7 +225,7 @@ class GraspConfig:
                      "success_high", "success_low", "reward_v", "contact_dampratio",
                      "pad_friction", "floor_friction"):
             positive(name)
-        for name in ("reward_tilt", "reward_penetration", "reward_contact", "reward_lift",
+        for name in ("reward_tilt", "reward_penetration", "reward_depth", "reward_contact", "reward_lift",
                      "contact_timeconst", "contact_stiffness", "contact_damping"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
@@ -505,7 +508,7 @@ PARKED_POSE = np.array([0.6, 0.0, 0.3, 0.0, 0.0, 0.0], np.float64)
 
 
 def grasp_reward(action, success, config: GraspConfig, xp=np, *, centre=None, start_penetration=None,
-                 contact_left=None, contact_right=None, lift=None):
+                 contact_left=None, contact_right=None, lift=None, start_depth=None):
     """r = s + r_l (thesis §5.3) + the optional shaping terms of ``config``.
 
     s = log(success_high) if success else log(success_low);
@@ -517,6 +520,8 @@ def grasp_reward(action, success, config: GraspConfig, xp=np, *, centre=None, st
         between the fingers' axis R (0, 0, -1) and world -z, the brick's down axis at rest
         (R = Rz(yaw) Ry(pitch) Rx(roll); yaw turns about that axis and does not enter);
       - reward_penetration * start_penetration;
+      - reward_depth * start_depth / 0.01 (start_depth >= 0 in m: how deep the start pose's deepest
+        hand geom lies in the brick or the floor, 0 when it starts free);
       + reward_contact * (contact_left + contact_right) (fingers touching the brick at the end);
       + reward_lift * clip(lift / success_lift, 0, 1) (the brick's rise).
     The outcome terms are largest on a success; the tilt term lies in [-2 kappa, 0], so a success
@@ -525,7 +530,8 @@ def grasp_reward(action, success, config: GraspConfig, xp=np, *, centre=None, st
     Args:
       action: (N, 7) guarded actions (N, 3 suffice when no orientation term is on).
       success: (N,) bool.  centre: None or (N, 3).  start_penetration, contact_left, contact_right: (N,) bool;
-      lift: (N,) rise (m). Needed only when the weight that uses them is on.
+      lift: (N,) rise (m); start_depth: (N,) penetration depth of the start pose (m, >= 0).
+      Needed only when the weight that uses them is on.
     Returns:
       (N,) reward in the dtype of ``action``.
     """
@@ -537,7 +543,7 @@ def grasp_reward(action, success, config: GraspConfig, xp=np, *, centre=None, st
     r = s - (dist - config.reward_l) ** 2 / (2 * config.reward_v) \
         - 0.5 * math.log(2 * math.pi * config.reward_v)
     outcome = {"reward_penetration": (start_penetration,), "reward_contact": (contact_left, contact_right),
-               "reward_lift": (lift,)}
+               "reward_lift": (lift,), "reward_depth": (start_depth,)}
     for name, parts in outcome.items():
         if getattr(config, name) and any(p is None for p in parts):
             raise ValueError(f"GraspConfig.{name} = {getattr(config, name)} needs the attempt's outcome")
@@ -548,6 +554,8 @@ def grasp_reward(action, success, config: GraspConfig, xp=np, *, centre=None, st
     as_r = lambda v: xp.asarray(v).astype(r.dtype)  # noqa: E731
     if config.reward_penetration:
         r = r - config.reward_penetration * as_r(start_penetration)
+    if config.reward_depth:
+        r = r - config.reward_depth * as_r(start_depth) / 0.01
     if config.reward_contact:
         r = r + config.reward_contact * (as_r(contact_left) + as_r(contact_right))
     if config.reward_lift:

@@ -81,8 +81,11 @@ class ReferenceRunner:
     def __exit__(self, *exc):
         self.close()
 
-    def prepare(self, x: np.ndarray, c: np.ndarray | None = None, strict: bool = True):
-        """Guards, start test and the rollout's inputs for actions ``x`` (N, 7).
+    def prepare(self, x: np.ndarray, c: np.ndarray | None = None, strict: bool = True,
+                return_depth: bool = False):
+        """Guards, start test and the rollout's inputs for actions ``x`` (N, 7): (x_safe,
+        finite_in, pen, state0, ctrl), and with ``return_depth`` the start poses' penetration
+        depths (N,) (m, >= 0: the deepest hand geom in the brick or the floor) last.
 
         c: None (the brick at its default pose) or (N, 3) brick poses (x, y, yaw), one per
         attempt (``grasp_model.brick_start_qpos``); ``strict`` refuses poses outside the
@@ -104,10 +107,10 @@ class ReferenceRunner:
             finite_in = finite_in & finite_c
         pose, gap = gm.mount_pose(x_safe)
         qpos0 = gm.start_qpos(pose, brick0)
-        pen = np.zeros(len(x), bool)
+        depth = np.zeros(len(x))  # the deepest hand geom in the brick or the floor (m, >= 0)
         for i in range(len(x)):
-            pen[i] = check_contacts(models.check, self.check_data, qpos0[i], self.check_ids)[2] < \
-                -cfg.penetration_tol
+            depth[i] = max(-check_contacts(models.check, self.check_data, qpos0[i], self.check_ids)[2], 0.0)
+        pen = depth > cfg.penetration_tol
         pose = np.where(pen[:, None], gm.PARKED_POSE[None], pose)
         qpos0 = gm.start_qpos(pose, brick0)
         ctrl = gm.control_schedule(pose, gap, cfg, models.kp, models.kv, models.mount_mass)
@@ -118,7 +121,8 @@ class ReferenceRunner:
         mujoco.mj_getState(self.sim, data, template, _STATE_SPEC)
         state0 = np.tile(template, (len(x), 1))
         state0[:, 1:1 + self.sim.nq] = qpos0
-        return x_safe, finite_in, pen, state0, np.ascontiguousarray(ctrl)
+        out = x_safe, finite_in, pen, state0, np.ascontiguousarray(ctrl)
+        return out + (depth,) if return_depth else out
 
     def simulate(self, state0: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
         """All steps of all attempts through ``mujoco.rollout``; returns the final states."""
@@ -127,9 +131,11 @@ class ReferenceRunner:
         self.last_rollout_seconds = time.perf_counter() - start
         return states[:, -1]
 
-    def outcomes(self, x_safe, finite_in, pen, final_state, c: np.ndarray | None = None):
+    def outcomes(self, x_safe, finite_in, pen, final_state, c: np.ndarray | None = None,
+                 start_depth: np.ndarray | None = None):
         """Success test and reward from the final states (plain MuJoCo, float64); c: the
-        brick poses given to ``prepare`` (the reward's mu_t is each attempt's brick)."""
+        brick poses given to ``prepare`` (the reward's mu_t is each attempt's brick);
+        start_depth: ``prepare``'s depths (needed with ``GraspConfig.reward_depth``)."""
         cfg, models = self.config, self.models
         nq = models.sim.nq
         qpos = final_state[:, 1:1 + nq]
@@ -151,16 +157,17 @@ class ReferenceRunner:
             c_safe, _ = gm.sanitize_contexts(np.asarray(c, np.float32))
             centre = gm.brick_rest_centre(c_safe, dtype=np.float64)
         reward = gm.grasp_reward(x_safe, success, cfg, centre=centre, start_penetration=pen,
-                                 contact_left=left & ~pen, contact_right=right & ~pen, lift=lift)
+                                 contact_left=left & ~pen, contact_right=right & ~pen, lift=lift,
+                                 start_depth=start_depth)
         info = {"lift": lift, "contact_left": left & ~pen, "contact_right": right & ~pen,
                 "start_penetration": pen, "nonfinite": nonfinite,
                 "brick_pos": np.where(finite_state[:, None], qpos[:, 8:11], 0.0)}
         return reward, success, info
 
     def __call__(self, x: np.ndarray, c: np.ndarray | None = None, strict: bool = True):
-        x_safe, finite_in, pen, state0, ctrl = self.prepare(x, c, strict)
+        x_safe, finite_in, pen, state0, ctrl, depth = self.prepare(x, c, strict, return_depth=True)
         final = self.simulate(state0, ctrl)
-        return self.outcomes(x_safe, finite_in, pen, final, c)
+        return self.outcomes(x_safe, finite_in, pen, final, c, start_depth=depth)
 
 
 def reference_rollout(x: np.ndarray, config: gm.GraspConfig = gm.GraspConfig(),

@@ -16,7 +16,7 @@ from envs import grasp_model as gm
 from envs.grasp_reference import ReferenceRunner
 
 SHAPED = dict(success_low=1e-4, reward_l=0.009, reward_v=2.5e-5, reward_tilt=2.0, reward_penetration=3.0,
-              reward_contact=1.0, reward_lift=2.0)
+              reward_contact=1.0, reward_lift=2.0, reward_depth=0.5)
 
 
 def _random_outcomes(n=64, seed=0):
@@ -24,6 +24,7 @@ def _random_outcomes(n=64, seed=0):
     x = rng.uniform(gm.GRASP7_LOW, gm.GRASP7_HIGH, size=(n, 7))
     flags = {k: rng.uniform(size=n) < 0.5 for k in ("success", "start_penetration", "contact_left",
                                                     "contact_right")}
+    flags["start_depth"] = np.where(flags["start_penetration"], rng.uniform(1e-4, 0.06, size=n), 0.0)
     return x, flags, rng.uniform(-0.01, 0.12, size=n)
 
 
@@ -35,6 +36,7 @@ def _closed_form(x, flags, lift, cfg):
     r = np.where(flags["success"], np.log(cfg.success_high), np.log(cfg.success_low))
     r = r - (d - cfg.reward_l) ** 2 / (2 * cfg.reward_v) - 0.5 * np.log(2 * np.pi * cfg.reward_v)
     r = r + cfg.reward_tilt * (cos_tilt - 1) - cfg.reward_penetration * flags["start_penetration"]
+    r = r - cfg.reward_depth * 100.0 * flags["start_depth"]  # per cm of depth
     r = r + cfg.reward_contact * (flags["contact_left"].astype(float) + flags["contact_right"])
     return r + cfg.reward_lift * np.clip(lift / cfg.success_lift, 0, 1)
 
@@ -44,19 +46,21 @@ def test_shaping_terms_are_the_closed_form_numpy_and_jit():
     cfg = gm.GraspConfig(**SHAPED)
     want = _closed_form(x, flags, lift, cfg)
     got = gm.grasp_reward(x, flags["success"], cfg, start_penetration=flags["start_penetration"],
-                          contact_left=flags["contact_left"], contact_right=flags["contact_right"], lift=lift)
+                          contact_left=flags["contact_left"], contact_right=flags["contact_right"], lift=lift,
+                          start_depth=flags["start_depth"])
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-    fn = jax.jit(lambda x, s, p, cl, cr, li: gm.grasp_reward(x, s, cfg, xp=jnp, start_penetration=p, contact_left=cl,
-                                                             contact_right=cr, lift=li))
+    fn = jax.jit(lambda x, s, p, cl, cr, li, de: gm.grasp_reward(x, s, cfg, xp=jnp, start_penetration=p,
+                                                                 contact_left=cl, contact_right=cr, lift=li,
+                                                                 start_depth=de))
     got32 = fn(jnp.asarray(x, jnp.float32), *(jnp.asarray(flags[k]) for k in ("success", "start_penetration",
                                                                               "contact_left", "contact_right")),
-               jnp.asarray(lift, jnp.float32))
+               jnp.asarray(lift, jnp.float32), jnp.asarray(flags["start_depth"], jnp.float32))
     assert got32.dtype == jnp.float32
     np.testing.assert_allclose(np.asarray(got32), want, rtol=1e-5, atol=2e-4)
     # each term moves the reward: switching one off changes it by exactly that term
     base = gm.grasp_reward(x, flags["success"], gm.GraspConfig(**{**SHAPED, "reward_tilt": 0.0}),
                            start_penetration=flags["start_penetration"], contact_left=flags["contact_left"],
-                           contact_right=flags["contact_right"], lift=lift)
+                           contact_right=flags["contact_right"], lift=lift, start_depth=flags["start_depth"])
     axis = Rotation.from_euler("xyz", x[:, 3:6]).apply([0.0, 0.0, -1.0])
     np.testing.assert_allclose(got - base, 2.0 * (-axis[:, 2] - 1), atol=1e-12)
 
@@ -69,14 +73,15 @@ def test_default_reward_is_unchanged_and_needs_no_outcome():
     np.testing.assert_allclose(gm.grasp_reward(x[:, :3], flags["success"], cfg), want, rtol=1e-12)
 
 
-@pytest.mark.parametrize("field", ["reward_tilt", "reward_penetration", "reward_contact", "reward_lift"])
+@pytest.mark.parametrize("field", ["reward_tilt", "reward_penetration", "reward_contact", "reward_lift",
+                                   "reward_depth"])
 @pytest.mark.parametrize("value", [-1.0, float("nan"), float("inf")])
 def test_bad_shaping_weights_raise(field, value):
     with pytest.raises(ValueError, match=field):
         gm.GraspConfig(**{field: value})
 
 
-@pytest.mark.parametrize("field", ["reward_penetration", "reward_contact", "reward_lift"])
+@pytest.mark.parametrize("field", ["reward_penetration", "reward_contact", "reward_lift", "reward_depth"])
 def test_outcome_terms_need_the_outcome(field):
     x, flags, _ = _random_outcomes(4)
     with pytest.raises(ValueError, match=field):
@@ -95,12 +100,39 @@ def test_plain_mujoco_rollout_rewards_its_own_outcomes():
     cfg = gm.GraspConfig(**SHAPED)
     with ReferenceRunner(cfg) as runner:
         reward, success, info = runner(x)
+        depth = runner.prepare(x, return_depth=True)[-1]
     np.testing.assert_array_equal(success, [True, True, False, False, False])
+    assert depth[3] > 1e-3 and np.all(depth[[0, 1, 2, 4]] == 0)  # the right finger ~1 cm into the brick
     np.testing.assert_array_equal(info["start_penetration"], [False, False, False, True, False])
-    flags = dict(success=success, **{k: info[k] for k in ("start_penetration", "contact_left", "contact_right")})
+    flags = dict(success=success, start_depth=depth,
+                 **{k: info[k] for k in ("start_penetration", "contact_left", "contact_right")})
     np.testing.assert_allclose(reward, _closed_form(x.astype(np.float64), flags, info["lift"], cfg), atol=1e-9)
     # a success earns every term in full: both contacts, the full lift, upright
     plain = gm.GraspConfig(**{k: v for k, v in SHAPED.items() if k in ("success_low", "reward_l", "reward_v")})
     with ReferenceRunner(plain) as runner:
         reward0, _, _ = runner(x)
     np.testing.assert_allclose((reward - reward0)[:2], 2 * 1.0 + 2.0, atol=1e-9)
+
+
+def test_start_depth_is_the_closed_form_depth_of_the_mjx_start_test():
+    """The plain-MuJoCo depth (its collision on the check model) equals the closed-form box depth that
+    the MJX rollout computes (``grasp_geometry.check_distances``, here in numpy float64) on random
+    near-brick and floor-penetrating starts, and is 0 exactly where the start is free."""
+    from envs import grasp_geometry as gg
+
+    rng = np.random.default_rng(3)
+    x = gm.near_brick_actions(rng, 64)
+    x[:32, 2] += rng.uniform(0.0, 0.04, size=32)  # half of the hands raised, many free
+    x[32:, 2] -= rng.uniform(0.0, 0.03, size=32)  # half lowered, many into the floor
+    x = np.clip(x, gm.GRASP7_LOW, gm.GRASP7_HIGH).astype(np.float32)
+    with ReferenceRunner(gm.GraspConfig()) as runner:
+        *_, pen, _, _, depth = runner.prepare(x, return_depth=True)
+        models = runner.models
+    xs, _ = gm.sanitize_actions(x.astype(np.float64), gm.GRASP7_LOW.astype(np.float64),
+                                gm.GRASP7_HIGH.astype(np.float64))
+    pose, _ = gm.mount_pose(xs)
+    q0 = gm.start_qpos(pose, models.brick_qpos)
+    closed = np.maximum(-gg.check_distances(q0, gg.scene_geometry(models.sim), xp=np).min(axis=(1, 2)), 0.0)
+    assert 10 < pen.sum() < 60
+    np.testing.assert_allclose(depth, closed, atol=1e-9)
+    assert np.all((depth > gm.GraspConfig().penetration_tol) == pen)
