@@ -228,14 +228,19 @@ def agreement(rollout, runner, x, chunk: int, c=None):
 
 
 def policy_samples(workdir: str, n: int, seed: int = 5) -> np.ndarray:
-    """n samples (n, 7) of the grasp7 policy in ``workdir`` (``experiments.sample.load_run``)."""
+    """n samples (n, 7) of the grasp7 policy in ``workdir`` (``experiments.sample.load_run``); an
+    unreadable run or another target exits 1 with a one-line error, as experiments.sample does."""
     import jax
 
-    from experiments import sample
+    from experiments import configs, sample
+    from flowps_jax import checkpoint as ckpt
 
-    cfg, built, state = sample.load_run(workdir, "mujoco")
+    try:
+        cfg, built, state = sample.load_run(workdir, "mujoco")
+    except (ckpt.CheckpointError, configs.ConfigError) as err:
+        raise SystemExit(f"grasp_sim.py: error: {err}") from None
     if cfg.target != "grasp7":
-        raise SystemExit(f"grasp_sim: error: --policies takes grasp7 runs; {workdir} trained {cfg.target!r}")
+        raise SystemExit(f"grasp_sim.py: error: --policies takes grasp7 runs; {workdir} trained {cfg.target!r}")
     x, _ = jax.jit(built.flow.sample_and_log_prob, static_argnums=2)(state.flow_params, jax.random.key(seed), n)
     return np.asarray(x, np.float32)
 
@@ -296,6 +301,8 @@ def main(argv=None) -> int:
     from envs.grasp_reference import ReferenceRunner
 
     presets = preset_names(parser, args.presets)
+    # each policy sampled once (the samples do not depend on the preset), before any simulator is built
+    policy_x = {workdir: policy_samples(workdir, args.policy_samples) for workdir in policies}
     batches = [int(b) for b in args.batches.split(",") if b]
     first_only = [int(b) for b in args.first_only_batches.split(",") if b]
     threads = args.threads or os.cpu_count() or 1
@@ -355,8 +362,7 @@ def main(argv=None) -> int:
                     for key, value in agreement(pose_rollout, runner, xs, batches[0], cs).items():
                         record[f"{name}_{key}"] = value
                 emit(record)
-            for workdir in policies:
-                x = policy_samples(workdir, args.policy_samples)
+            for workdir, x in policy_x.items():
                 record = dict(preset=preset, batch=batches[0], steps=steps, policy=workdir,
                               samples=len(x), **policy_agreement(rollout, runner, x, batches[0]))
                 emit(record)

@@ -33,10 +33,13 @@ def test_policy_agreement_counts_by_start_class():
 
 
 def test_policies_flag_errors_are_one_line():
-    for args, message in ((["--policies=/nonexistent/run"], "--policies: no such work directory '/nonexistent/run'"),
-                          (["--policies=models/grasp7", "--policy_samples=0"], "--policy_samples must be >= 1, got 0")):
+    cases = ((["--policies=/nonexistent/run"], "--policies: no such work directory '/nonexistent/run'", 2),
+             (["--policies=models/grasp7", "--policy_samples=0"], "--policy_samples must be >= 1, got 0", 2),
+             # a directory that holds no run: the checkpoint reader's message, exit 1 as in experiments.sample
+             (["--policies=docs"], f"no checkpoint directory {os.path.join(ROOT, 'docs', 'checkpoints')}", 1))
+    for args, message, code in cases:
         res = subprocess.run([sys.executable, "benchmarks/grasp_sim.py", "--skip_timing", "--agreement=0", *args],
                              cwd=ROOT, capture_output=True, text=True, timeout=120)
-        assert res.returncode == 2
+        assert res.returncode == code
         assert res.stderr.strip().splitlines()[-1] == f"grasp_sim.py: error: {message}"
         assert "Traceback" not in res.stderr
