@@ -158,38 +158,44 @@ case $phase in
     # (--unscale, beta 3, flow_lr 3e-4, its reward). late7: that program from long7's latest checkpoint (gpu_runs/long7,
     # carried) to LATE7_EPOCHS (11,000) with the grid LATE7_GRID (alpha_end=0.5,0.2): per seed the unchanged run and the
     # changed ones in one program, same state and keys (sweep.py --init_from). Both stop L7_MARGIN (20) s before SECONDS
-    # with a checkpoint (rerun with gpu_runs/<job> carried to go on); the work directory comes back as $OUT/<job>.tar
+    # with a checkpoint (rerun with gpu_runs/<name> carried to go on); the work directory comes back as $OUT/<name>.tar.
+    # L7_KWARGS is appended to the target's kwargs (e.g. ",reward_depth=1.0"), L7_NAME (default: the job) names the work
+    # directory
     mkdir -p gpu_runs
+    name=${L7_NAME:-$phase}
     if [ "$phase" = long7 ]; then
       job=(--epochs=${L7_EPOCHS:-10000})
     else
       job=(--epochs=${LATE7_EPOCHS:-11000} --grid="${LATE7_GRID:-alpha_end=0.5,0.2}" --init_from=gpu_runs/long7)
     fi
-    timeout "$1" python3 -m experiments.sweep --target=grasp7 --target_kwargs=vmap=nested,success_low=0.0001,reward_l=0.009,reward_v=0.000025 \
+    timeout "$1" python3 -m experiments.sweep --target=grasp7 --target_kwargs=vmap=nested,success_low=0.0001,reward_l=0.009,reward_v=0.000025${L7_KWARGS:-} \
       --seeds=${L7_SEEDS:-0,1,2,3} --decay_epochs=2000 --alpha_start=1.0 \
       --alpha_end=0.5 --beta=3 --flow_lr=0.0003 --unscale --pretrain_steps=1000 --chunk=50 \
-      --checkpoint_every=500 "${job[@]}" --workdir="gpu_runs/$phase" --stop_after_s=$(($1 - ${L7_MARGIN:-20})) --noprogress \
-      --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/$phase.log" | tail -n 16
+      --checkpoint_every=500 "${job[@]}" --workdir="gpu_runs/$name" --stop_after_s=$(($1 - ${L7_MARGIN:-20})) --noprogress \
+      --nofigures 2>&1 | grep --line-buffered -v -i warp | tee "$out/$name.log" | tail -n 16
     echo "rc=${PIPESTATUS[0]} (124: timed out; 0 after a stop: rerun the same command to resume)"
-    tar -cf "$out/$phase.tar" -C gpu_runs "$phase"
+    tar -cf "$out/$name.tar" -C gpu_runs "$name"
     ;;
   noise7)
     # models/grasp7's run (its loss, reward, schedule and 1,000 epochs) for 4 seeds in one MJX program, without and
     # with execution noise in training (TrainConfig.action_noise), one program per noise level
+    # N7_KWARGS is appended to the target's kwargs (e.g. ",reward_depth=1.0"); N7_NAME (noise7) prefixes the work
+    # directories, gpu_runs/<N7_NAME>_<eta>
     mkdir -p gpu_runs
+    n7=${N7_NAME:-noise7}
     IFS=, read -r -a etas <<< "${N7_NOISE:-0,0.01}"
     for eta in "${etas[@]}"; do
       echo "== action_noise=$eta"
       timeout $(($1 / ${#etas[@]})) python3 -m experiments.sweep --target=grasp7 \
-        --target_kwargs=vmap=nested,success_low=0.0001,reward_l=0.009,reward_v=0.000025 --seeds=${N7_SEEDS:-0,1,2,3} \
+        --target_kwargs=vmap=nested,success_low=0.0001,reward_l=0.009,reward_v=0.000025${N7_KWARGS:-} --seeds=${N7_SEEDS:-0,1,2,3} \
         --epochs=${N7_EPOCHS:-1000} --decay_epochs=300 --alpha_start=1.0 --alpha_end=0.5 --beta=3 --flow_lr=0.0003 \
         --unscale --pretrain_steps=1000 --chunk=50 --checkpoint_every=500 --action_noise="$eta" \
-        --workdir="gpu_runs/noise7_$eta" --stop_after_s=$(($1 / ${#etas[@]} - 15)) --noprogress --nofigures 2>&1 \
-        | grep --line-buffered -v -i warp | tee "$out/noise7_$eta.log" | tail -n 8
-      cp "gpu_runs/noise7_$eta/results.json" "$out/noise7_${eta}_results.json" 2>/dev/null
-      cp "gpu_runs/noise7_$eta/metrics.jsonl" "$out/noise7_${eta}_metrics.jsonl" 2>/dev/null
+        --workdir="gpu_runs/${n7}_$eta" --stop_after_s=$(($1 / ${#etas[@]} - 15)) --noprogress --nofigures 2>&1 \
+        | grep --line-buffered -v -i warp | tee "$out/${n7}_$eta.log" | tail -n 8
+      cp "gpu_runs/${n7}_$eta/results.json" "$out/${n7}_${eta}_results.json" 2>/dev/null
+      cp "gpu_runs/${n7}_$eta/metrics.jsonl" "$out/${n7}_${eta}_metrics.jsonl" 2>/dev/null
     done
-    tar -cf "$out/noise7.tar" -C gpu_runs $(cd gpu_runs && ls -d noise7_*)
+    tar -cf "$out/$n7.tar" -C gpu_runs $(cd gpu_runs && ls -d "$n7"_*)
     ;;
   pose7)
     # grasp7_pose (the 7-DOF grasp, the brick's pose as a context) on MJX: experiments.train, seed P7_SEED (1),
