@@ -190,7 +190,7 @@ def _simulator(config: GraspConfig):
         qpos0 = gm.start_qpos(pose, brick0, xp=jnp)
         dist0 = gg.check_distances(qpos0, geo, xp=jnp)  # (N, hand 3, obstacle 3)
         pen = jnp.any(dist0 < -config.penetration_tol, axis=(1, 2))
-        depth = jnp.maximum(-jnp.min(dist0, axis=(1, 2)), 0.0)  # the deepest hand geom at the start
+        depth = gm.penalised_depth(dist0, config.floor_margin, xp=jnp)  # the deepest hand geom at the start
         pose = jnp.where(pen[:, None], parked[None], pose)
         qpos0 = gm.start_qpos(pose, brick0, xp=jnp)
         qpos, qvel = attempts(pose, gap, qpos0)

@@ -55,6 +55,7 @@ __all__ = [
     "control_schedule",
     "sanitize_actions",
     "grasp_reward",
+    "penalised_depth",
     "expand_grasp3_np",
     "near_brick_actions",
     "CONTEXT_LOW",
@@ -160,6 +161,11 @@ class GraspConfig:
       reward_penetration: subtracted from an attempt whose start pose penetrates.
       reward_depth: subtracted per cm of the start pose's penetration depth (the deepest hand
         geom in the brick or the floor; 0 for a free start), a slope out of the obstacles.
+      floor_margin: with reward_depth, the depth towards the floor is measured from a plane this
+        far above it (m; 0, the default, is the floor itself): a start whose lowest hand geom
+        clears the floor by less than floor_margin pays reward_depth per cm of the shortfall, a
+        slope towards grasps that keep a margin to the floor under pose errors. The start test
+        (penetration, the parked hand) is unchanged.
       reward_contact: added per finger touching the brick at the end.
       reward_lift: added at full rise, reward_lift * clip(lift / success_lift, 0, 1).
     grasp3 (METHOD §5): the fixed pz, roll, pitch and gap.
@@ -204,6 +210,7 @@ class GraspConfig:
     reward_tilt: float = 0.0
     reward_penetration: float = 0.0
     reward_depth: float = 0.0
+    floor_margin: float = 0.0
     reward_contact: float = 0.0
     reward_lift: float = 0.0
     grasp3_pz: float = 0.009
@@ -225,14 +232,20 @@ class GraspConfig:
                      "success_high", "success_low", "reward_v", "contact_dampratio",
                      "pad_friction", "floor_friction"):
             positive(name)
-        for name in ("reward_tilt", "reward_penetration", "reward_depth", "reward_contact", "reward_lift",
-                     "contact_timeconst", "contact_stiffness", "contact_damping"):
+        for name in ("reward_tilt", "reward_penetration", "reward_depth", "floor_margin", "reward_contact",
+                     "reward_lift", "contact_timeconst", "contact_stiffness", "contact_damping"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
                                                and value >= 0):
                 raise ValueError(f"GraspConfig.{name} must be a finite number >= 0, got {value!r}")
         if not (isinstance(self.hold_time, (int, float)) and self.hold_time >= 0):
             raise ValueError(f"GraspConfig.hold_time must be >= 0, got {self.hold_time!r}")
+        if self.floor_margin and not self.reward_depth:
+            raise ValueError(f"GraspConfig.floor_margin = {self.floor_margin} acts only through reward_depth, "
+                             f"which is 0")
+        if self.floor_margin > 0.05:
+            raise ValueError(f"GraspConfig.floor_margin is in metres and at most 0.05 (5 cm), "
+                             f"got {self.floor_margin!r}")
         if self.integrator not in _INTEGRATORS:
             raise ValueError(f"GraspConfig.integrator must be one of {sorted(_INTEGRATORS)}, "
                              f"got {self.integrator!r}")
@@ -507,6 +520,20 @@ def mount_pose(x, xp=np):
 PARKED_POSE = np.array([0.6, 0.0, 0.3, 0.0, 0.0, 0.0], np.float64)
 
 
+def penalised_depth(dist0, floor_margin: float = 0.0, xp=np):
+    """The start pose's depth for ``reward_depth`` (m, >= 0) from its signed distances.
+
+    dist0: (N, hand geoms, obstacles) signed distances (m) with the floor as the last obstacle
+    (``grasp_geometry.check_distances``). depth = max(0, -min over hand x brick geoms,
+    floor_margin - min over hand geoms of the floor distance): the deepest hand geom in the brick,
+    or the deepest below the plane ``floor_margin`` above the floor. With floor_margin = 0 it is
+    the start pose's penetration depth, -min(dist0), clipped at 0.
+    """
+    brick = -xp.min(dist0[..., :-1], axis=(-2, -1))
+    floor = floor_margin - xp.min(dist0[..., -1], axis=-1)
+    return xp.maximum(xp.maximum(brick, floor), 0.0)
+
+
 def grasp_reward(action, success, config: GraspConfig, xp=np, *, centre=None, start_penetration=None,
                  contact_left=None, contact_right=None, lift=None, start_depth=None):
     """r = s + r_l (thesis §5.3) + the optional shaping terms of ``config``.
@@ -521,7 +548,8 @@ def grasp_reward(action, success, config: GraspConfig, xp=np, *, centre=None, st
         (R = Rz(yaw) Ry(pitch) Rx(roll); yaw turns about that axis and does not enter);
       - reward_penetration * start_penetration;
       - reward_depth * start_depth / 0.01 (start_depth >= 0 in m: how deep the start pose's deepest
-        hand geom lies in the brick or the floor, 0 when it starts free);
+        hand geom lies in the brick or below the plane floor_margin above the floor, 0 when it
+        starts free and clear of that plane; ``penalised_depth`` computes it);
       + reward_contact * (contact_left + contact_right) (fingers touching the brick at the end);
       + reward_lift * clip(lift / success_lift, 0, 1) (the brick's rise).
     The outcome terms are largest on a success; the tilt term lies in [-2 kappa, 0], so a success

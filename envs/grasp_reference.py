@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from envs import grasp_geometry as gg
 from envs import grasp_model as gm
 
 __all__ = ["reference_rollout", "check_contacts", "ReferenceRunner"]
@@ -69,6 +70,7 @@ class ReferenceRunner:
         self.datas = [mujoco.MjData(self.sim) for _ in range(self.nthread)]
         self.check_data = mujoco.MjData(self.models.check)
         self.check_ids = _check_ids(self.models.check)
+        self.geometry = gg.scene_geometry(self.models.sim)
         self.pool = mj_rollout.Rollout(nthread=self.nthread)
         self.last_rollout_seconds = 0.0
 
@@ -84,8 +86,11 @@ class ReferenceRunner:
     def prepare(self, x: np.ndarray, c: np.ndarray | None = None, strict: bool = True,
                 return_depth: bool = False):
         """Guards, start test and the rollout's inputs for actions ``x`` (N, 7): (x_safe,
-        finite_in, pen, state0, ctrl), and with ``return_depth`` the start poses' penetration
-        depths (N,) (m, >= 0: the deepest hand geom in the brick or the floor) last.
+        finite_in, pen, state0, ctrl), and with ``return_depth`` the start poses' depths for
+        ``GraspConfig.reward_depth`` (N,) (m, >= 0) last: the penetration depth of the deepest hand
+        geom in the brick or the floor (MuJoCo's collision on the check model), and with
+        ``GraspConfig.floor_margin`` the depth below the plane that far above the floor where that is
+        deeper (the hand boxes' closed-form floor distances, exact for a box on a plane).
 
         c: None (the brick at its default pose) or (N, 3) brick poses (x, y, yaw), one per
         attempt (``grasp_model.brick_start_qpos``); ``strict`` refuses poses outside the
@@ -111,6 +116,9 @@ class ReferenceRunner:
         for i in range(len(x)):
             depth[i] = max(-check_contacts(models.check, self.check_data, qpos0[i], self.check_ids)[2], 0.0)
         pen = depth > cfg.penetration_tol
+        if cfg.floor_margin:
+            floor = gg.check_distances(qpos0, self.geometry, xp=np)[..., -1]  # (N, hand geoms)
+            depth = np.maximum(depth, cfg.floor_margin - np.min(floor, axis=-1))
         pose = np.where(pen[:, None], gm.PARKED_POSE[None], pose)
         qpos0 = gm.start_qpos(pose, brick0)
         ctrl = gm.control_schedule(pose, gap, cfg, models.kp, models.kv, models.mount_mass)

@@ -74,11 +74,35 @@ def test_default_reward_is_unchanged_and_needs_no_outcome():
 
 
 @pytest.mark.parametrize("field", ["reward_tilt", "reward_penetration", "reward_contact", "reward_lift",
-                                   "reward_depth"])
+                                   "reward_depth", "floor_margin"])
 @pytest.mark.parametrize("value", [-1.0, float("nan"), float("inf")])
 def test_bad_shaping_weights_raise(field, value):
     with pytest.raises(ValueError, match=field):
         gm.GraspConfig(**{field: value})
+
+
+def test_floor_margin_needs_the_depth_weight_and_metres():
+    with pytest.raises(ValueError, match="floor_margin = 0.003 acts only through reward_depth"):
+        gm.GraspConfig(floor_margin=0.003)
+    with pytest.raises(ValueError, match="floor_margin is in metres and at most 0.05"):
+        gm.GraspConfig(reward_depth=1.0, floor_margin=3.0)
+    assert gm.GraspConfig(reward_depth=1.0, floor_margin=0.003).floor_margin == 0.003
+
+
+def test_penalised_depth_is_the_loop_over_hand_geoms():
+    """max(0, the deepest hand geom in a brick geom, the deepest below the plane floor_margin above
+    the floor), written as loops; with no margin exactly the clipped -min of all distances."""
+    rng = np.random.default_rng(5)
+    dist0 = rng.uniform(-0.02, 0.02, size=(40, 3, 3))
+    dist0[:10] = np.abs(dist0[:10])  # some starts free of everything
+    for margin in (0.0, 0.003):
+        want = np.array([max(0.0, max(-dist0[i, g, o] for g in range(3) for o in range(2)),
+                             max(margin - dist0[i, g, 2] for g in range(3))) for i in range(len(dist0))])
+        np.testing.assert_array_equal(gm.penalised_depth(dist0, margin), want)
+        got32 = jax.jit(lambda d: gm.penalised_depth(d, margin, xp=jnp))(jnp.asarray(dist0, jnp.float32))
+        np.testing.assert_allclose(np.asarray(got32), want, rtol=0, atol=1e-8)
+    np.testing.assert_array_equal(gm.penalised_depth(dist0), np.maximum(-dist0.min(axis=(1, 2)), 0.0))
+    assert np.all(gm.penalised_depth(dist0[:10]) == 0) and np.all(gm.penalised_depth(dist0[:10], 0.003) >= 0)
 
 
 @pytest.mark.parametrize("field", ["reward_penetration", "reward_contact", "reward_lift", "reward_depth"])
@@ -136,3 +160,31 @@ def test_start_depth_is_the_closed_form_depth_of_the_mjx_start_test():
     assert 10 < pen.sum() < 60
     np.testing.assert_allclose(depth, closed, atol=1e-9)
     assert np.all((depth > gm.GraspConfig().penetration_tol) == pen)
+    # floor_margin: the same start test and parked hands, the depth below the raised plane where deeper.
+    # Free starts lowered to 1 mm above the floor join the set: each must pay exactly 2 mm.
+    geo = gg.scene_geometry(models.sim)
+    dist = gg.check_distances(q0, geo, xp=np)
+    free = np.flatnonzero((dist.min(axis=(1, 2)) > 0.002))[:12]
+    lowered = x[free].copy()
+    lowered[:, 2] -= (dist[free, :, 2].min(axis=1) - 0.001).astype(np.float32)
+    x = np.concatenate([x, lowered])
+    xs, _ = gm.sanitize_actions(x.astype(np.float64), gm.GRASP7_LOW.astype(np.float64),
+                                gm.GRASP7_HIGH.astype(np.float64))
+    q0 = gm.start_qpos(gm.mount_pose(xs)[0], models.brick_qpos)
+    with ReferenceRunner(gm.GraspConfig()) as runner:
+        *_, pen, _, _, depth = runner.prepare(x, return_depth=True)
+    cfg = gm.GraspConfig(reward_depth=1.0, floor_margin=0.003)
+    with ReferenceRunner(cfg) as runner:
+        *_, pen_m, _, _, depth_m = runner.prepare(x, return_depth=True)
+        reward_m, _, _ = runner(x)
+    with ReferenceRunner(gm.GraspConfig(reward_depth=1.0)) as runner:
+        reward_0, _, _ = runner(x)
+    np.testing.assert_array_equal(pen_m, pen)
+    want = gm.penalised_depth(gg.check_distances(q0, geo, xp=np), 0.003)
+    np.testing.assert_allclose(depth_m, want, atol=1e-9)
+    assert np.all(depth_m >= depth)
+    near = gg.check_distances(q0[64:], geo, xp=np)
+    ok = near.min(axis=(1, 2)) > 0  # the lowered hands that stay free of the brick too
+    assert ok.sum() >= 6 and not pen[64:][ok].any()
+    np.testing.assert_allclose(depth_m[64:][ok], 0.002, atol=2e-6)  # float32 actions
+    np.testing.assert_allclose(reward_0 - reward_m, 100.0 * (depth_m - depth), atol=1e-5)
