@@ -368,8 +368,8 @@ def plot_image_grid(rows: Sequence[Sequence[str]], path, *, row_titles: Sequence
         raise ValueError("no images to plot")
     nrows = len(rows)
     ncols = max(len(r) for r in rows)
-    fig = Figure(figsize=(2.6 * ncols, 2.2 * nrows), dpi=100)
-    axes = np.asarray(fig.subplots(nrows, ncols, squeeze=False))
+    fig = Figure(figsize=(2.6 * ncols, 2.2 * nrows), dpi=100, layout="constrained")  # no fixed margins:
+    axes = np.asarray(fig.subplots(nrows, ncols, squeeze=False))  # a tall grid keeps its title on its top row
     for i in range(nrows):
         for j in range(ncols):
             ax = axes[i, j]

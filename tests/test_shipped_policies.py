@@ -22,11 +22,11 @@ MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 SHIPPED = [name for name in envs.GRASP_TARGET_NAMES if os.path.isdir(os.path.join(MODELS, name))]
 # Required shares of the top-10 by surrogate, and of all 512 samples, that grasp in one try.
 # grasp3's policy succeeds 92% of the time and its top-25 250 of 250 re-tries; grasp7's policy
-# 57-59% of 512 samples over keys 0-4, its top-10 by surrogate 7-9 of 10 (9 with key 0). At
-# these rates ten samples cannot tell a ranking from none, so the policy's own share carries
-# the check (P(< 45% of 512 | p = 0.58) ~ 1e-9).
-MIN_TOP10 = {"grasp3": 0.8, "grasp7": 0.7}
-MIN_POLICY = {"grasp3": 0.8, "grasp7": 0.45}
+# (trained on MJX on an H200) 83-87% of 512 samples over keys 0-4 on the 2-core CPU, its top-10
+# by surrogate 10 of 10 with every key. The floors: 9 of 10, and 70% of 512 (P(< 70% of 512 |
+# p = 0.84) < 1e-15).
+MIN_TOP10 = {"grasp3": 0.8, "grasp7": 0.9}
+MIN_POLICY = {"grasp3": 0.8, "grasp7": 0.7}
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped grasp policy in models/")
@@ -51,7 +51,7 @@ def test_shipped_policy_top_samples_succeed(name):
 # wrote them before the rq-spline conditioner dropped the two edge slopes per dimension
 # that distrax ignores (its checkpoint was converted by deleting exactly those output
 # columns, legacy_edge_slope_columns in flowps_jax/flows/rq_spline.py), grasp7's as the current
-# code wrote them on the 2-core CPU that trained it; the policies must reproduce these to
+# code wrote them on the 2-core CPU from its H200 checkpoint; the policies must reproduce these to
 # float32 round-off (they did bitwise on the CPU that recorded them).
 # The log-densities sum eight layers' log-determinants in float32: at the box points a float64
 # evaluation of the same parameters differs from the float32 one by up to 7.6e-4 (the grasp7
